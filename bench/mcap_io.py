@@ -4,7 +4,8 @@ Run: ``python bench/mcap_io.py`` (``--mb 100``). For each encoding it writes a f
 megabytes of samples (6 channels at 10 kHz, 1000-sample blocks), reads it back into numpy arrays with
 CRC validation (`diagnostics.mcapio.read_mcap`), and times the bare `mcap` iteration over the same file
 (``make_reader(..., validate_crcs=True).iter_messages()``, which validates chunk CRCs, no decoding): the
-ratio is the figure. With ``data_section_crc`` it also compares against ``StreamReader(validate_crcs=True)``,
+ratio is the figure, and the peak memory of a read beside the size of its samples. With
+``data_section_crc`` it also compares against ``StreamReader(validate_crcs=True)``,
 which validates the data-section CRC too.
 Targets (issue 5): protobuf and ROS 2 reads >= 250 MB/s and within 1.5x of bare iteration; writes
 >= 150 MB/s. Medians of ``--repeats`` runs.
@@ -18,6 +19,7 @@ import statistics
 import struct
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +74,16 @@ def _median(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _peak_bytes(fn) -> int:
+    """Peak Python/numpy memory allocated while ``fn`` runs (tracemalloc; the input bytes excluded)."""
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 def _bare(data: bytes) -> None:
     for _ in make_reader(io.BytesIO(data), validate_crcs=True).iter_messages():
         pass
@@ -114,9 +126,11 @@ def main() -> None:
         bare = _median(lambda d=data: _bare(d), args.repeats)
         full = _median(lambda d=data: read_mcap(d, data_section_crc=True), args.repeats)
         bare_full = _median(lambda d=data: _bare_stream(d), args.repeats)
+        peak = _peak_bytes(lambda d=data: read_mcap(d))
         print(f"read {name}: {mb / ours:.0f} MB/s of samples (chunk CRCs), bare indexed mcap iteration "
               f"{mb / bare:.0f} MB/s, ratio {ours / bare:.2f}x; with the data-section CRC {mb / full:.0f} MB/s, "
-              f"bare StreamReader {mb / bare_full:.0f} MB/s, ratio {full / bare_full:.2f}x")
+              f"bare StreamReader {mb / bare_full:.0f} MB/s, ratio {full / bare_full:.2f}x; "
+              f"peak memory {peak / 1e6:.0f} MB = {peak / 1e6 / mb:.2f}x the samples")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 from google.protobuf import descriptor_pb2
+from mcap.reader import SeekingReader
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -59,6 +60,9 @@ DERIVED_SCHEMA = "couplingdx.OrderTrend"
 ROS2_SCHEMAS = {"std_msgs/msg/Float64MultiArray": "<f8", "std_msgs/msg/Float32MultiArray": "<f4"}
 MAX_CHUNK_BYTES = 256 * 2**20
 CHUNK_BYTES = 2**20
+MAX_PREALLOCATED_SAMPLES = 2**26
+"""A channel's sample array is allocated at once for up to this many samples (512 MiB, virtual until
+written) when the file's statistics tell its message count; beyond, it grows as blocks arrive."""
 """Chunks we write: small enough that a recording cut off by a crash loses at most about a megabyte."""
 SIGNAL_OF_KIND = {"lateral_x": "x", "lateral_y": "y", "torsional": "theta", "keyphasor": "keyphasor"}
 KIND_OF_SIGNAL = {v: k for k, v in SIGNAL_OF_KIND.items()}
@@ -137,15 +141,33 @@ def decode_waveform_protobuf(buf: bytes) -> tuple[float, str, np.ndarray, int]:
 
 def _decode_canonical(buf: bytes) -> tuple[float, str, np.ndarray, int] | None:
     """Fields 1, 2, 3, 4 in order with short lengths, as every protobuf encoder writes them; else None."""
-    end = len(buf)
-    if end < 11 or buf[0] != 0x09 or buf[9] != 0x12 or buf[10] > 0x7F:
+    header = _canonical_header(buf)
+    if header is None:
         return None
+    packed = _packed_doubles(buf, header)
+    if packed is None:
+        return None
+    samples, sequence = packed
     (rate,) = struct.unpack_from("<d", buf, 1)
-    pos = 11 + buf[10]
-    unit = buf[11:pos].decode()
-    if pos >= end or buf[pos] != 0x1A:
+    return rate, buf[11 : header - 1].decode(), samples, sequence
+
+
+def _canonical_header(buf: bytes) -> int | None:
+    """Length of the rate and unit fields plus the samples tag of a canonical block (the part every block of a
+    channel repeats), or None if the block is not laid out canonically."""
+    if len(buf) < 12 or buf[0] != 0x09 or buf[9] != 0x12 or buf[10] > 0x7F:
         return None
-    length, pos = _read_varint(buf, pos + 1)
+    pos = 11 + buf[10]
+    if pos >= len(buf) or buf[pos] != 0x1A:
+        return None
+    return pos + 1
+
+
+def _packed_doubles(buf: bytes, pos: int) -> tuple[np.ndarray, int] | None:
+    """The packed samples whose length varint starts at ``pos``, and the trailing sequence field (0 if
+    absent), via np.frombuffer; None unless the samples are followed by nothing or by field 4 alone."""
+    end = len(buf)
+    length, pos = _read_varint(buf, pos)
     if length % 8 or pos + length > end:
         return None
     samples = np.frombuffer(buf, dtype="<f8", count=length // 8, offset=pos)
@@ -157,7 +179,7 @@ def _decode_canonical(buf: bytes) -> tuple[float, str, np.ndarray, int] | None:
         sequence, pos = _read_varint(buf, pos + 1)
         if pos != end:
             return None
-    return rate, unit, samples, sequence
+    return samples, sequence
 
 
 def _decode_generic(buf: bytes) -> tuple[float, str, np.ndarray, int]:
@@ -239,14 +261,14 @@ def decode_ros2_multiarray(buf: bytes, dtype: str) -> np.ndarray:
 # --- reading ---
 
 @dataclass
-class _Block:
-    log_time_ns: int
-    samples: np.ndarray
-    rate_hz: float | None
-
-
-@dataclass
 class _ChannelInfo:
+    """A waveform channel of the file and its blocks so far, in file order.
+
+    Each block's samples are copied at once into one growing array (``samples``), so the message bytes are
+    freed as the file is read: memory stays about the size of the samples, and the per-channel array
+    needs no final concatenation when the blocks come in time order (as recorders write them).
+    """
+
     topic: str
     machine: str
     station: int | None
@@ -255,7 +277,18 @@ class _ChannelInfo:
     probe_angle_rad: float | None
     rate_hz: float | None
     decode: Any
-    blocks: list[_Block] = field(default_factory=list)
+    times_ns: list[int] = field(default_factory=list)
+    sizes: list[int] = field(default_factory=list)
+    rates_hz: list[float | None] = field(default_factory=list)
+    samples: np.ndarray = field(default_factory=lambda: np.empty(0))
+    filled: int = 0
+    expected_blocks: int = 0
+    """The channel's message count in the file's statistics (0 if unknown): sizes ``samples`` at its
+    first block."""
+    header: bytes = b""
+    """The rate and unit fields of this channel's last canonical protobuf block, already validated: later
+    blocks that start with the same bytes need only their samples decoded."""
+    header_rate_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -341,6 +374,7 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
     warnings: list[str] = []
     truncated = False
     started = False
+    expected_blocks = _message_counts(stream)
     try:
         reader = StreamReader(stream, emit_chunks=True, validate_crcs=data_section_crc,
                               record_size_limit=max_chunk_bytes)
@@ -351,7 +385,7 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
             else:
                 inner = (record,)
             for item in inner:
-                _take(item, schemas, channels, metadata, machines)
+                _take(item, schemas, channels, metadata, machines, expected_blocks)
     except RecordFormatError:
         raise
     except Exception as exc:  # noqa: BLE001 - every failure of the reader or a decoder becomes one clear message
@@ -387,8 +421,9 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
 def _decompressed(chunk: Chunk, limit: int) -> Chunk:
     """The chunk with its records decompressed, refusing to produce more than ``limit`` bytes.
 
-    The declared uncompressed size is checked first, and the decompressors are capped too, so a chunk that
-    lies about its size cannot expand past the limit either.
+    The declared uncompressed size is checked against the limit first, and the decompressors are capped at
+    one byte more than it declares, so a chunk that lies about its size cannot expand past the limit either.
+    (Capping at the declared size rather than at the limit also spares lz4 a limit-sized output buffer.)
     """
     if chunk.uncompressed_size > limit:
         raise RecordFormatError(f"MCAP chunk declares {chunk.uncompressed_size} uncompressed bytes, more than the "
@@ -398,79 +433,165 @@ def _decompressed(chunk: Chunk, limit: int) -> Chunk:
     elif chunk.compression == "lz4":
         import lz4.frame
 
-        data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=limit + 1)
+        data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=chunk.uncompressed_size + 1)
     elif chunk.compression == "zstd":
         import zstandard
 
         with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as reader:
-            data = reader.read(limit + 1)
+            data = reader.read(chunk.uncompressed_size + 1)
     else:
         raise RecordFormatError(f"MCAP chunk compression {chunk.compression!r} is not supported (lz4, zstd, none)")
-    if len(data) > limit:
-        raise RecordFormatError(f"MCAP chunk expands past the limit of {limit} bytes: refused")
+    if len(data) > chunk.uncompressed_size:
+        raise RecordFormatError(f"MCAP chunk expands past the {chunk.uncompressed_size} bytes it declares: corrupt, "
+                                "refused")
     if len(data) != chunk.uncompressed_size:
         raise RecordFormatError(f"MCAP chunk decompresses to {len(data)} bytes, not the {chunk.uncompressed_size} "
                                 "it declares: corrupt")
     return replace(chunk, compression="", data=data)
 
 
+def _message_counts(stream: BinaryIO) -> Mapping[int, int]:
+    """Messages per channel id from the file's summary statistics, when the stream is seekable and the file
+    has them (a truncated recording has not): only a hint for sizing arrays, so any failure means none."""
+    try:
+        if not stream.seekable():
+            return {}
+        start = stream.tell()
+        try:
+            summary = SeekingReader(stream, validate_crcs=False).get_summary()
+        finally:
+            stream.seek(start)
+        counts = summary.statistics.channel_message_counts if summary and summary.statistics else {}
+        return {int(k): int(v) for k, v in counts.items() if 0 < v}
+    except Exception:  # noqa: BLE001 - a missing or corrupt summary is no error: the records are read in order
+        return {}
+
+
 def _take(item: Any, schemas: dict[int, Schema], channels: dict[int, _ChannelInfo | None],
-          metadata: dict[str, dict[str, str]], machines: dict[str, dict[str, str]]) -> None:
-    if isinstance(item, Schema):
+          metadata: dict[str, dict[str, str]], machines: dict[str, dict[str, str]],
+          expected_blocks: Mapping[int, int]) -> None:
+    if type(item) is Message:
+        _take_message(item, channels)
+    elif isinstance(item, Schema):
         schemas[item.id] = item
     elif isinstance(item, McapChannel):
         if item.id not in channels:
-            channels[item.id] = _channel_info(item, schemas.get(item.schema_id))
+            info = _channel_info(item, schemas.get(item.schema_id))
+            if info is not None:
+                info.expected_blocks = expected_blocks.get(item.id, 0)
+            channels[item.id] = info
     elif isinstance(item, Metadata):
         metadata[item.name] = dict(item.metadata)
         if item.name == "machine" and "machine_id" in item.metadata:
             machines[item.metadata["machine_id"]] = dict(item.metadata)
-    elif isinstance(item, Message):
-        info = channels.get(item.channel_id)
-        if info is None:
-            if item.channel_id not in channels:
-                raise ValueError(f"message on unknown channel {item.channel_id}")
+
+
+def _take_message(item: Message, channels: dict[int, _ChannelInfo | None]) -> None:
+    info = channels.get(item.channel_id)
+    if info is None:
+        if item.channel_id not in channels:
+            raise ValueError(f"message on unknown channel {item.channel_id}")
+        return
+    data = item.data
+    header = info.header
+    if header and data.startswith(header):
+        packed = _packed_doubles(data, len(header))
+        if packed is not None:
+            _append(info, item.log_time, packed[0], info.header_rate_hz)
             return
-        try:
-            samples, rate, unit = _decode(info, item.data)
-            if rate is not None and not (isinstance(rate, int | float) and 0 < rate < 1e9 and math.isfinite(rate)):
-                raise ValueError(f"sample rate {rate!r} is not a positive number")
-            if unit is not None and not isinstance(unit, str):
-                raise ValueError(f"unit {unit!r} is not text")
-        except (ValueError, TypeError, KeyError, struct.error, UnicodeDecodeError) as exc:
-            raise RecordFormatError(f"channel {info.topic!r}: message {item.sequence} cannot be decoded: {exc}") \
-                from None
-        if unit and info.unit is None:
-            info.unit = unit
-        info.blocks.append(_Block(item.log_time, samples, rate or info.rate_hz))
+    try:
+        samples, rate, unit = _decode(info, data)
+        if rate is not None and not (isinstance(rate, int | float) and 0 < rate < 1e9 and math.isfinite(rate)):
+            raise ValueError(f"sample rate {rate!r} is not a positive number")
+        if unit is not None and not isinstance(unit, str):
+            raise ValueError(f"unit {unit!r} is not text")
+    except (ValueError, TypeError, KeyError, struct.error, UnicodeDecodeError) as exc:
+        raise RecordFormatError(f"channel {info.topic!r}: message {item.sequence} cannot be decoded: {exc}") \
+            from None
+    if unit and info.unit is None:
+        info.unit = unit
+    rate = rate or info.rate_hz
+    if info.decode == "protobuf":
+        end = _canonical_header(data)
+        if end is not None:
+            info.header, info.header_rate_hz = data[:end], rate
+    _append(info, item.log_time, samples, rate)
+
+
+def _append(info: _ChannelInfo, log_time_ns: int, block: np.ndarray, rate_hz: float | None) -> None:
+    end = info.filled + block.size
+    if end > info.samples.size:
+        if info.filled == 0:  # np.empty, not resize: numpy advises huge pages only for fresh allocations
+            hint = min(info.expected_blocks * block.size, MAX_PREALLOCATED_SAMPLES)
+            info.samples = np.empty(max(end, hint, 4096))
+        else:
+            info.samples.resize(max(end, 2 * info.samples.size), refcheck=False)
+    info.samples[info.filled : end] = block
+    info.filled = end
+    info.times_ns.append(log_time_ns)
+    info.sizes.append(block.size)
+    info.rates_hz.append(rate_hz)
 
 
 def _runs(info: _ChannelInfo, max_gap_samples: float, warnings: list[str]) -> list[tuple[int, float, np.ndarray]]:
     """Contiguous runs of a channel's blocks: (start_ns, rate_hz, samples)."""
-    blocks = sorted(info.blocks, key=lambda b: b.log_time_ns)
-    rates = [b.rate_hz for b in blocks]
-    if any(r is None for r in rates):
-        inferred = _infer_rate(blocks)
+    info.samples.resize(info.filled, refcheck=False)
+    times = np.asarray(info.times_ns, dtype=np.int64)
+    sizes = np.asarray(info.sizes, dtype=np.int64)
+    rates = np.array([np.nan if r is None else r for r in info.rates_hz], dtype=float)
+    offsets = np.concatenate(([0], np.cumsum(sizes)))
+    order = np.argsort(times, kind="stable")
+    in_order = bool(np.all(order[1:] > order[:-1]))
+    samples = info.samples
+    if not in_order:
+        samples = np.concatenate([samples[offsets[i] : offsets[i + 1]] for i in order])
+        times, sizes, rates = times[order], sizes[order], rates[order]
+        offsets = np.concatenate(([0], np.cumsum(sizes)))
+    _frozen(samples)
+    unknown = np.isnan(rates)
+    if unknown.any():
+        inferred = _infer_rate(times, sizes)
         if inferred is None:
             raise RecordFormatError(f"channel {info.topic!r}: no sample rate in its metadata or messages, and too "
                                     "few blocks to infer it from their spacing")
-        rates = [inferred if r is None else r for r in rates]
+        rates[unknown] = inferred
         warnings.append(f"channel {info.topic!r}: sample rate {inferred:.6g} Hz inferred from the blocks' spacing")
-    runs: list[tuple[int, float, list[np.ndarray]]] = []
-    count = 0
-    for block, rate in zip(blocks, rates, strict=True):
-        if runs:
-            start, run_rate, parts = runs[-1]
-            expected = start + round(count / run_rate * 1e9)
-            if rate == run_rate and abs(block.log_time_ns - expected) <= max_gap_samples / rate * 1e9:
-                parts.append(block.samples)
-                count += block.samples.size
-                continue
-            reason = "sample rate changes" if rate != run_rate else "gap"
-            warnings.append(f"channel {info.topic!r}: {reason} at t = {block.log_time_ns / 1e9:.6f} s: record split")
-        runs.append((block.log_time_ns, rate, [block.samples]))
-        count = block.samples.size
-    return [(start, rate, _frozen(np.concatenate(parts))) for start, rate, parts in runs]
+    runs = []
+    for lo, hi in _run_bounds(times, sizes, rates, max_gap_samples):
+        if lo:
+            reason = "sample rate changes" if rates[lo] != rates[lo - 1] else "gap"
+            warnings.append(f"channel {info.topic!r}: {reason} at t = {times[lo] / 1e9:.6f} s: record split")
+        runs.append((int(times[lo]), float(rates[lo]), samples[offsets[lo] : offsets[hi]]))
+    return runs
+
+
+def _run_bounds(times_ns: np.ndarray, sizes: np.ndarray, rates_hz: np.ndarray,
+                max_gap_samples: float) -> list[tuple[int, int]]:
+    """Index ranges [lo, hi) of blocks that continue each other: the run's rate, and each block starting
+    within ``max_gap_samples`` of the time its run's samples so far reach (counted from the run's start, so
+    a slow drift of the clock splits too). Vectorised over spans that grow geometrically."""
+    n = times_ns.size
+    bounds = []
+    lo = 0
+    while lo < n:
+        rate = rates_hz[lo]
+        tolerance_ns = max_gap_samples / rate * 1e9
+        hi, span = n, 64
+        while True:
+            top = min(n, lo + span)
+            count = np.concatenate(([0], np.cumsum(sizes[lo : top - 1])))
+            expected = times_ns[lo] + np.round(count / rate * 1e9).astype(np.int64)
+            ok = (rates_hz[lo:top] == rate) & (np.abs(times_ns[lo:top] - expected) <= tolerance_ns)
+            bad = np.flatnonzero(~ok)
+            if bad.size:
+                hi = lo + int(bad[0])
+                break
+            if top == n:
+                break
+            span *= 4
+        bounds.append((lo, hi))
+        lo = hi
+    return bounds
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -478,20 +599,20 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _infer_rate(blocks: list[_Block]) -> float | None:
-    if len(blocks) < 2:
+def _infer_rate(times_ns: np.ndarray, sizes: np.ndarray) -> float | None:
+    """The median of block size over block spacing, for recordings that state no rate."""
+    steps_s = np.diff(times_ns) / 1e9
+    valid = steps_s > 0
+    if not valid.any():
         return None
-    steps = [(b.log_time_ns - a.log_time_ns) / 1e9 for a, b in zip(blocks, blocks[1:], strict=False)]
-    sizes = [a.samples.size for a in blocks[:-1]]
-    rates = [n / dt for n, dt in zip(sizes, steps, strict=True) if dt > 0]
-    return float(np.median(rates)) if rates else None
+    return float(np.median(sizes[:-1][valid] / steps_s[valid]))
 
 
 def _assemble(channels: dict[int, _ChannelInfo | None], machines: dict[str, dict[str, str]], warnings: list[str],
               truncated: bool, max_gap_samples: float) -> list[Record]:
     by_machine: dict[str, list[_ChannelInfo]] = defaultdict(list)
     for info in channels.values():
-        if info is not None and info.blocks:
+        if info is not None and info.times_ns:
             by_machine[info.machine].append(info)
     records = []
     for machine, infos in sorted(by_machine.items()):

@@ -73,8 +73,8 @@ class Channel:
             raise RecordFormatError(f"channel {self.name!r}: samples must be 1-D, got shape {arr.shape}")
         if arr.size == 0:
             raise RecordFormatError(f"channel {self.name!r} has no samples")
-        bad = int(np.count_nonzero(~np.isfinite(arr)))
-        if bad:
+        if not np.isfinite(arr).all():
+            bad = int(np.count_nonzero(~np.isfinite(arr)))
             raise RecordFormatError(f"channel {self.name!r}: {bad} samples are NaN or infinite")
         arr.setflags(write=False)
         object.__setattr__(self, "samples", arr)

@@ -235,7 +235,7 @@ def test_a_chunk_that_lies_about_its_size_cannot_expand_past_the_limit(codec):
     data = lz4.frame.compress(payload) if codec == "lz4" else zstandard.ZstdCompressor().compress(payload)
     liar = Chunk(message_start_time=0, message_end_time=0, uncompressed_size=1000, uncompressed_crc=0,
                  compression=codec, data=data)
-    with pytest.raises(RecordFormatError, match="expands past the limit"):
+    with pytest.raises(RecordFormatError, match="expands past the 1000 bytes it declares"):
         _decompressed(liar, 100_000)
 
 
@@ -251,3 +251,81 @@ def test_a_malformed_message_is_an_error_not_a_truncation():
     writer.finish()
     with pytest.raises(RecordFormatError, match="message 1 cannot be decoded"):
         read_mcap(buf.getvalue())
+
+
+class _Unseekable(io.RawIOBase):
+    """A pipe-like stream: no summary can be read ahead, so arrays grow as blocks arrive."""
+
+    def __init__(self, data: bytes):
+        self._inner = io.BytesIO(data)
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return False
+
+    def readinto(self, b) -> int:
+        chunk = self._inner.read(len(b))
+        b[: len(chunk)] = chunk
+        return len(chunk)
+
+
+def _waveform_file(blocks: list[tuple[int, bytes]], rate_hz: float = 1000.0) -> bytes:
+    """One protobuf waveform channel whose messages are the given (log_time_ns, payload), in that file order."""
+    buf = io.BytesIO()
+    writer = Writer(buf, compression=CompressionType.LZ4, chunk_size=4096)
+    writer.start()
+    sid = writer.register_schema("couplingdx.WaveformBlock", "protobuf", waveform_descriptor_set())
+    cid = writer.register_channel("/m/st1/theta", "protobuf", sid, {"sample_rate_hz": repr(rate_hz), "unit": "rad"})
+    for k, (t, data) in enumerate(blocks):
+        writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=k)
+    writer.finish()
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("unseekable", [False, True])
+def test_blocks_of_any_size_in_any_file_order_are_assembled_in_time_order(rng, unseekable):
+    fs = 1000.0
+    sizes = [3, 500, 1, 37, 2000, 64, 999, 5]  # the first block is small: the array must grow past its hint
+    samples = rng.standard_normal(sum(sizes))
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    blocks = [(round(s / fs * 1e9), encode_waveform_protobuf(fs, "rad", samples[s : s + n], k))
+              for k, (s, n) in enumerate(zip(starts, sizes, strict=True))]
+    shuffled = [blocks[i] for i in rng.permutation(len(blocks))]
+    for order in (blocks, shuffled):
+        data = _waveform_file(order, fs)
+        (record,) = read_mcap(_Unseekable(data) if unseekable else data).records
+        np.testing.assert_array_equal(record.channels[0].samples, samples)
+        assert not record.channels[0].samples.flags.writeable
+
+
+def test_a_summary_that_overstates_the_message_count_changes_nothing(monkeypatch, rng):
+    import diagnostics.mcapio as mcapio
+
+    record = _record(n=4000)
+    data = _bytes([record], derived=False)
+    monkeypatch.setattr(mcapio, "_message_counts", lambda stream: dict.fromkeys(range(1, 10), 10 ** 12))
+    (got,) = read_mcap(data).records
+    assert _same(got, record)
+    monkeypatch.setattr(mcapio, "_message_counts", lambda stream: dict.fromkeys(range(1, 10), 1))
+    (got,) = read_mcap(data).records
+    assert _same(got, record)
+
+
+def test_a_block_laid_out_unusually_mid_channel_is_decoded_in_full(rng):
+    """The per-channel fast path (a cached rate/unit prefix) must hand any other layout to the full decoder:
+    here a block whose packed samples are split in two fields, which protobuf parsers concatenate."""
+    fs = 1000.0
+    parts = [rng.standard_normal(100) for _ in range(3)]
+    second_field = b"\x1a" + bytes([60 * 8 & 0x7F | 0x80, 60 * 8 >> 7]) + parts[1][40:].astype("<f8").tobytes()
+    split = encode_waveform_protobuf(fs, "rad", parts[1][:40], 0) + second_field
+    pool = descriptor_pool.DescriptorPool()
+    for fd in FileDescriptorSet.FromString(waveform_descriptor_set()).file:
+        pool.Add(fd)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("couplingdx.WaveformBlock"))
+    np.testing.assert_array_equal(cls.FromString(split).samples, parts[1])
+    data = _waveform_file([(0, encode_waveform_protobuf(fs, "rad", parts[0], 0)), (int(100e6), split),
+                           (int(200e6), encode_waveform_protobuf(fs, "rad", parts[2], 2))], fs)
+    (record,) = read_mcap(data).records
+    np.testing.assert_array_equal(record.channels[0].samples, np.concatenate(parts))
