@@ -79,15 +79,17 @@ def main() -> None:
     parser.add_argument("--requests", type=int, default=160, help="requests per concurrency level")
     parser.add_argument("--batch-files", type=int, default=10)
     parser.add_argument("--batch-seconds", type=float, default=30.0, help="length of each batch recording")
+    parser.add_argument("--batch-only", action="store_true", help="skip the request-rate figures")
+    parser.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto, h11, httptools)")
     args = parser.parse_args()
     port = _port()
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "COUPLINGDX_LIBRARY_OFFSET_MM": "0", "COUPLINGDX_LIBRARY_ANGLE_MRAD": "0",
                "COUPLINGDX_LIBRARY_UNBALANCE_KGM": "0", "COUPLINGDX_LOG_JSON": "false"}
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
-                                 str(Path(tmp) / "data"), "--dev"], env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+        command = [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
+                   str(Path(tmp) / "data"), "--dev", "--http", args.http]
+        proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             started = time.perf_counter()
             while True:
@@ -108,7 +110,7 @@ def main() -> None:
             print(f"typical record: {sum(c.kind != 'keyphasor' for c in rec.channels)} channels + keyphasor x "
                   f"{rec.n_samples} samples (NPZ, {len(body) / 1e6:.2f} MB)")
             _load(base, body, 2, 8)  # warm-up
-            for clients in (1, 8, 32):
+            for clients in () if args.batch_only else (1, 8, 32):
                 wall, lat, errors = _load(base, body, clients, args.requests)
                 lat.sort()
                 p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))]

@@ -83,16 +83,16 @@ def order_analysis(record: Record, angle: ShaftAngle, config: DiagnosticsConfig 
     n = record.n_samples
     t = np.arange(n) / fs
     k_max = config.max_order
-    data = np.stack([c.samples for c in channels], axis=1)
-    pk_pk = np.ptp(data, axis=0)
+    data = np.stack([c.samples for c in channels])  # (channels, n): every pass below runs along contiguous rows
+    pk_pk = [float(np.ptp(c.samples)) for c in channels]
     speed = angle.mean_speed_hz(record.duration_s)
     q = int(fs // (DECIMATED_SAMPLES_PER_ORDER * k_max * speed))
     if n > DECIMATE_ABOVE_SAMPLES and q >= 2:
         # Long, finely sampled records: a linear-phase polyphase low-pass and every q-th sample keep orders
         # 0..K exact (passband ripple ~1e-4) at a fraction of the cost; the filter's edges are trimmed.
-        data = resample_poly(data, 1, q, axis=0, window=("kaiser", 8.0))[_EDGE:-_EDGE]
-        t = t[::q][_EDGE : _EDGE + len(data)]
-        data = data[: len(t)]
+        data = resample_poly(data, 1, q, axis=1, window=("kaiser", 8.0))[:, _EDGE:-_EDGE]
+        t = t[::q][_EDGE : _EDGE + data.shape[1]]
+        data = data[:, : len(t)]
         fs, n = fs / q, len(t)
     phi = angle(t)
     design = np.empty((n, 2 * k_max + 1))
@@ -107,12 +107,12 @@ def order_analysis(record: Record, angle: ShaftAngle, config: DiagnosticsConfig 
     # Cholesky is as accurate as an SVD here and several times faster
     gram = design.T @ design
     try:
-        beta = cho_solve(cho_factor(gram), design.T @ data)
+        beta = cho_solve(cho_factor(gram), design.T @ data.T)
     except np.linalg.LinAlgError:
-        beta, *_ = np.linalg.lstsq(design, data, rcond=None)
-    residual = data - design @ beta
+        beta, *_ = np.linalg.lstsq(design, data.T, rcond=None)
+    residual = data - (design @ beta).T
     nperseg = int(min(n, max(256, 2 ** math.floor(math.log2(max(n // 8, 2))))))
-    freqs, psd = welch(residual, fs=fs, nperseg=nperseg, axis=0)
+    freqs, psd = welch(residual, fs=fs, nperseg=nperseg, axis=1)
     out = []
     orders = tuple(range(k_max + 1))
     for j, c in enumerate(channels):
@@ -123,8 +123,8 @@ def order_analysis(record: Record, angle: ShaftAngle, config: DiagnosticsConfig 
         for k in orders:
             centre = max(k, 0.5) * speed
             band = (freqs >= centre - 0.4 * speed) & (freqs <= centre + 0.4 * speed) & (freqs > 0)
-            level = float(np.median(psd[band, j])) if band.any() else float(np.median(psd[1:, j]))
+            level = float(np.median(psd[j, band])) if band.any() else float(np.median(psd[j, 1:]))
             sigma[k] = math.sqrt(max(level, 0.0) * fs / n) / (math.sqrt(2.0) if k == 0 else 1.0)
         out.append(OrderSpectrum(channel=c.name, kind=c.kind, station=c.station, probe_angle_rad=c.probe_angle_rad,
-                                 orders=orders, coefficients=coef, sigma=sigma, pk_pk=float(pk_pk[j])))
+                                 orders=orders, coefficients=coef, sigma=sigma, pk_pk=pk_pk[j]))
     return tuple(out)

@@ -114,6 +114,8 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=int, default=None, help="port (default 8000, or COUPLINGDX_PORT)")
     serve.add_argument("--data-dir", type=Path, default=None, help="data directory (default ./couplingdx-data)")
     serve.add_argument("--dev", action="store_true", help="development mode: loopback requests need no API key")
+    serve.add_argument("--http", choices=("auto", "httptools", "h11"), default="auto",
+                       help="uvicorn's HTTP parser (default auto: httptools, which is installed with couplingdx)")
     keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True,
                                                                   parser_class=_Parser)
     create = keys.add_parser("create", help="create an API key (printed once; only its hash is stored)")
@@ -430,7 +432,7 @@ def _serve(args: argparse.Namespace) -> int:
     settings = _service_settings(args)
     print(f"couplingdx: serving on http://{settings.host}:{settings.port} (data in {settings.data_dir}"
           f"{', development mode' if settings.dev_mode else ''}); API docs at /docs", file=sys.stderr)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning", http=args.http)
     return EXIT_OK
 
 

@@ -12,6 +12,8 @@ import multiprocessing
 import os
 import threading
 from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +30,7 @@ from simulator.config import RigConfig
 from simulator.examples import reference_rig
 from simulator.sweep import Grid, build_library, parse_axis
 
-__all__ = ["Engine", "LibraryNotReady", "UnknownMachine"]
+__all__ = ["Engine", "LibraryNotReady", "RecordOutcome", "RetryJob", "UnknownMachine"]
 
 log = logging.getLogger("couplingdx.service")
 
@@ -46,12 +48,17 @@ class UnknownMachine(LookupError):
     """A machine id that is not registered."""
 
 
+class RetryJob(RuntimeError):
+    """The job could not run for a reason outside it (a diagnosis worker process died): queue it again."""
+
+
 class Engine:
     """Domain operations shared by the routes and the job runner."""
 
     def __init__(self, settings: Settings, repo: Repository, blobs: BlobStore, metrics: Metrics) -> None:
         self.settings, self.repo, self.blobs, self.metrics = settings, repo, blobs, metrics
         self._info: dict[str, dict[str, Any]] = {}
+        self._pool_failures: dict[str, int] = {}
         self._lock = threading.Lock()
         # Diagnoses are CPU-bound and hold the GIL for much of their time: they run in worker processes,
         # as many as there are cores (or on a Dask cluster), and the requests beyond that wait their turn.
@@ -63,9 +70,32 @@ class Engine:
             self.dask_client = Client(settings.dask_address, timeout="10s")
             self.executor = self.dask_client.get_executor(pure=False)
         else:
-            self.executor = ProcessPoolExecutor(max_workers=max(1, len(os.sched_getaffinity(0))),
-                                                mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_worker_init)
+            self.executor = _process_pool()
+
+    async def run_in_pool(self, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` on the diagnosis executor from async code; a pool broken by a dead worker is
+        replaced and the call tried once more, and a second death is `RetryJob` (a 503)."""
+        import asyncio
+
+        loop = asyncio.get_running_loop()
+        for attempt in range(2):
+            executor = self.executor
+            try:
+                return await loop.run_in_executor(executor, fn, *args)
+            except BrokenProcessPool:
+                self.replace_broken_pool(executor)
+                if attempt:
+                    raise RetryJob("a diagnosis worker process died twice on this request; retry shortly") \
+                        from None
+        raise AssertionError("unreachable")
+
+    def replace_broken_pool(self, broken: Executor) -> None:
+        """A worker process died (killed, out of memory): start a new pool so later diagnoses still run."""
+        with self._lock:
+            if self.executor is broken and self.dask_client is None:
+                log.warning("a diagnosis worker process died: starting a new pool")
+                self.executor = _process_pool()
+                broken.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         if self.dask_client is not None:
@@ -123,15 +153,33 @@ class Engine:
         if lib is None or lib["status"] != "ready":
             job = lib["job_id"] if lib else self.request_library(rig)
             raise LibraryNotReady(machine_id, job, lib["status"] if lib else "queued")
+        return str(lib["path"]), rig.to_toml_text(), self._library_info(rig_hash, lib["path"])
+
+    def _library_info(self, rig_hash: str, path: str) -> dict[str, Any]:
         with self._lock:
             info = self._info.get(rig_hash)
         if info is None:
-            meta = read_metadata(lib["path"])
+            meta = read_metadata(path)
             info = {"rig": meta.rig_name, "rig_hash": meta.rig_hash, "coupling_model": meta.coupling_model,
                     "code_version": meta.code_version, "created_utc": meta.created_utc, "points": meta.n_points}
             with self._lock:
                 self._info[rig_hash] = info
-        return str(lib["path"]), rig.to_toml_text(), info
+        return info
+
+    def batch_tasks(self, machine_id: str | None) -> dict[str, tuple[str, str, dict[str, Any]] | None]:
+        """What a worker needs to diagnose a batch file's records: per registered machine (only ``machine_id``
+        when the batch names one) its diagnosis task, or None while its library is not built. A snapshot
+        from the database, so it costs no rig parsing and queues no library build."""
+        rows = [self.repo.machine(machine_id)] if machine_id else self.repo.machines()
+        tasks: dict[str, tuple[str, str, dict[str, Any]] | None] = {}
+        for row in rows:
+            if row is None:
+                continue
+            lib = self.repo.library(row["rig_hash"])
+            ready = lib is not None and lib["status"] == "ready"
+            tasks[row["id"]] = (str(lib["path"]), row["rig_toml"], self._library_info(row["rig_hash"], lib["path"])) \
+                if ready else None
+        return tasks
 
     def build_library_job(self, job: dict[str, Any]) -> dict[str, Any]:
         payload = job["payload"]
@@ -159,37 +207,63 @@ class Engine:
             self.metrics.diagnoses.labels(condition=doc["condition"]).inc()
 
     def run_batch_file(self, job: dict[str, Any]) -> dict[str, Any]:
+        """Diagnose every record of one uploaded file in a worker process (which reads the file itself, so
+        no record crosses a process boundary) and store the results, keyed per record."""
         p = job["payload"]
         batch_id, position, sha = p["batch_id"], p["position"], p["sha256"]
         self.repo.set_batch_file(batch_id, position, status="running")
+        executor = self.executor
         try:
-            records = read_all(self.blobs.path(sha))
+            outcomes = executor.submit(diagnose_file_in_worker, str(self.blobs.path(sha)), p.get("machine_id"),
+                                       self.batch_tasks(p.get("machine_id")), self.settings.max_record_samples,
+                                       self.settings.max_record_channels).result()
         except (DiagnosticsError, OSError) as exc:
             self.repo.set_batch_file(batch_id, position, status="failed", error=str(exc))
             raise
+        except BrokenProcessPool:
+            self.replace_broken_pool(executor)
+            self._pool_failures[job["id"]] = failures = self._pool_failures.get(job["id"], 0) + 1
+            if failures < 2:  # the pool may have broken before this file: run it once more
+                raise RetryJob("the diagnosis worker pool broke; the file is queued again") from None
+            self.repo.set_batch_file(batch_id, position, status="failed",
+                                     error="the diagnosis worker died on this file twice (out of memory?)")
+            raise
+        pending = next((o.machine_id for o in outcomes if o.library_pending), None)
+        if pending is not None:
+            self.diagnosis_task(pending)  # raises LibraryNotReady, queueing the build if none is under way
+            raise LibraryNotReady(pending, None, "ready since this file was read")  # run it again, now
         ids, failures = [], []
-        for index, record in enumerate(records):
-            machine = p.get("machine_id") or record.machine_id
-            try:
-                if self.repo.machine(machine) is None:
-                    raise UnknownMachine(f"record {index} names machine {machine!r}, which is not registered")
-                path, rig_toml, info = self.diagnosis_task(machine)
-                self.check_record(record)
-                doc = self.executor.submit(diagnose_record_in_worker, path, rig_toml, info, record).result()
-                self.count([doc])
-                diagnosis_id, _ = self.repo.add_diagnosis(machine_id=machine, doc=doc, batch_id=batch_id,
-                                                          source_sha256=sha, record_index=index)
-                ids.append(diagnosis_id)
-            except LibraryNotReady:
-                raise
-            except (DiagnosticsError, UnknownMachine, ValueError) as exc:
-                failures.append(f"record {index}: {exc}")
-            self.repo.set_progress(job["id"], (index + 1) / len(records))
+        for outcome in outcomes:
+            if outcome.doc is None:
+                failures.append(outcome.error or f"record {outcome.index}: not diagnosed")
+                continue
+            self.count([outcome.doc])
+            diagnosis_id, _ = self.repo.add_diagnosis(machine_id=outcome.machine_id, doc=outcome.doc,
+                                                      batch_id=batch_id, source_sha256=sha,
+                                                      record_index=outcome.index)
+            ids.append(diagnosis_id)
         status = "done" if not failures else ("failed" if not ids else "partial")
-        self.repo.set_batch_file(batch_id, position, status=status, n_records=len(records),
+        self.repo.set_batch_file(batch_id, position, status=status, n_records=len(outcomes),
                                  error="; ".join(failures) or None)
         self.repo.mark_upload_processed(sha)
         return {"diagnoses": ids, "failures": failures}
+
+
+@dataclass(frozen=True)
+class RecordOutcome:
+    """What became of one record of a batch file: its diagnosis document, or why it has none."""
+
+    index: int
+    machine_id: str
+    doc: dict[str, Any] | None = None
+    error: str | None = None
+    library_pending: bool = False
+    """The record's machine has no library yet: the file is run again once it is built."""
+
+
+def _process_pool() -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=max(1, len(os.sched_getaffinity(0))),
+                               mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
 
 
 _WORKER_BASES: dict[str, LibraryBases] = {}
@@ -214,6 +288,29 @@ def diagnose_record_in_worker(library_path: str, rig_toml: str, info: dict[str, 
     rig = RigConfig.from_toml_text(rig_toml)
     stations = tuple(s for c in rig.couplings for s in c.stations)
     return diagnose(record, _worker_bases(library_path), coupling_stations=stations, library=info).to_dict()
+
+
+def diagnose_file_in_worker(path: str, machine_id: str | None,
+                            tasks: dict[str, tuple[str, str, dict[str, Any]] | None], max_samples: int,
+                            max_channels: int) -> list[RecordOutcome]:
+    """Read a stored upload and diagnose each of its records for its machine (``machine_id`` overrides the
+    record's own); a file that cannot be read raises, a record that cannot be diagnosed is an outcome."""
+    outcomes = []
+    for index, record in enumerate(read_all(path)):
+        machine = machine_id or record.machine_id
+        if machine not in tasks:
+            outcomes.append(RecordOutcome(index, machine, error=f"record {index} names machine {machine!r}, which "
+                                                                "is not registered"))
+            continue
+        task = tasks[machine]
+        if task is None:
+            return [RecordOutcome(index, machine, library_pending=True)]
+        try:
+            check_limits(record, max_samples, max_channels)
+            outcomes.append(RecordOutcome(index, machine, doc=diagnose_record_in_worker(*task, record)))
+        except (DiagnosticsError, ValueError) as exc:
+            outcomes.append(RecordOutcome(index, machine, error=f"record {index}: {exc}"))
+    return outcomes
 
 
 def check_limits(record: Record, max_samples: int, max_channels: int) -> None:

@@ -9,7 +9,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from diagnostics.errors import DiagnosticsError, InsufficientDataError, LibraryFormatError, RecordFormatError
-from service.engine import LibraryNotReady, UnknownMachine
+from service.engine import LibraryNotReady, RetryJob, UnknownMachine
 from service.storage import UploadTooLarge
 from simulator.errors import ConvergenceError, ModelError
 
@@ -59,6 +59,12 @@ def install_error_handlers(app: FastAPI) -> None:
     async def not_ready(request: Request, exc: LibraryNotReady) -> JSONResponse:
         response = _json(503, str(exc), job_id=exc.job_id, library_status=exc.status)
         response.headers["Retry-After"] = "10"
+        return response
+
+    @app.exception_handler(RetryJob)
+    async def retry(request: Request, exc: RetryJob) -> JSONResponse:
+        response = _json(503, str(exc))
+        response.headers["Retry-After"] = "5"
         return response
 
     @app.exception_handler(UploadTooLarge)

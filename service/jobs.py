@@ -11,7 +11,7 @@ import threading
 import time
 import traceback
 
-from service.engine import Engine, LibraryNotReady
+from service.engine import Engine, LibraryNotReady, RetryJob
 
 __all__ = ["JobRunner"]
 
@@ -39,6 +39,7 @@ class JobRunner:
 
     def stop(self) -> None:
         self._stop.set()
+        self.engine.repo.jobs_added.set()
         for thread in self._threads:
             thread.join(timeout=30)
 
@@ -51,7 +52,8 @@ class JobRunner:
         while not self._stop.is_set():
             job = repo.claim_job()
             if job is None:
-                self._stop.wait(self.poll_s)
+                repo.jobs_added.wait(self.poll_s)
+                repo.jobs_added.clear()
                 continue
             started = time.perf_counter()
             try:
@@ -64,8 +66,8 @@ class JobRunner:
                 repo.finish_job(job["id"], status="done", result=result)
                 log.info("job done", extra={"job": job["id"], "kind": job["kind"],
                                             "seconds": round(time.perf_counter() - started, 3)})
-            except LibraryNotReady:
-                repo.requeue(job["id"])  # waits for the library build queued before it
+            except (LibraryNotReady, RetryJob):
+                repo.requeue(job["id"])  # waits for the library build queued before it, or for a new pool
                 self._stop.wait(self.poll_s)
             except Exception as exc:  # noqa: BLE001 - a failing job must not stop the runner
                 repo.finish_job(job["id"], status="failed", error=f"{type(exc).__name__}: {exc}")

@@ -71,6 +71,8 @@ class Repository:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._local = threading.local()
+        self.jobs_added = threading.Event()
+        """Set when jobs are queued, so idle job runners start at once rather than at their next poll."""
         self._conn().executescript(SCHEMA)
 
     def _conn(self) -> sqlite3.Connection:
@@ -161,6 +163,7 @@ class Repository:
                 db.execute("INSERT INTO batch_files VALUES (?,?,?,?,?,'queued',NULL,NULL,?)",
                            (batch_id, position, filename, sha256, size, job_id))
                 job_ids.append(job_id)
+        self.jobs_added.set()
         return job_ids
 
     def batch(self, batch_id: str) -> dict[str, Any] | None:
@@ -187,6 +190,7 @@ class Repository:
         with self._tx() as db:
             db.execute("INSERT INTO jobs VALUES (?,?,?,'queued',0,NULL,NULL,0,?,?)",
                        (job_id, kind, json.dumps(payload), now, now))
+        self.jobs_added.set()
         return job_id
 
     def claim_job(self) -> dict[str, Any] | None:

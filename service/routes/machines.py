@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import tempfile
 from typing import Annotated
 
@@ -152,9 +151,8 @@ async def diagnose_record(machine_id: str, request: Request, engine: EngineDep) 
     finally:
         spool.close()
     path, rig_toml, info = engine.diagnosis_task(machine_id)
-    docs = await asyncio.get_running_loop().run_in_executor(
-        engine.executor, diagnose_in_worker, path, rig_toml, info, data, engine.settings.max_record_samples,
-        engine.settings.max_record_channels)
+    docs = await engine.run_in_pool(diagnose_in_worker, path, rig_toml, info, data,
+                                    engine.settings.max_record_samples, engine.settings.max_record_channels)
     engine.count(docs)
     if len(docs) != 1:
         raise RecordFormatError(f"the body holds {len(docs)} records: send such files to POST /v1/batches")

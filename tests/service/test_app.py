@@ -266,3 +266,38 @@ def test_diagnoses_and_batches_run_on_a_dask_cluster(tmp_path):
                 time.sleep(0.2)
                 batch = c.get(f"/v1/batches/{batch['id']}").json()
             assert batch["files_done"] == 1 and batch["results"][0]["condition"] == "combined_misalignment"
+
+
+def _wait_batch(client, batch, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while batch["status"] != "done" and time.monotonic() < deadline:
+        time.sleep(0.1)
+        batch = client.get(f"/v1/batches/{batch['id']}").json()
+    return batch
+
+
+def test_a_dead_diagnosis_worker_is_replaced_and_the_batch_still_runs(client):
+    import os
+    from concurrent.futures.process import BrokenProcessPool
+
+    engine = client.app.state.engine
+    broken = engine.executor
+    with pytest.raises(BrokenProcessPool):
+        broken.submit(os._exit, 3).result(timeout=60)  # a worker killed, as the OOM killer would
+    batch = client.post("/v1/batches", files=[("files", ("a.mcap", mcap_bytes(record(seed=5)), "x"))]).json()
+    batch = _wait_batch(client, batch)
+    assert batch["files_done"] == 1 and batch["results"][0]["condition"] == "combined_misalignment"
+    assert engine.executor is not broken
+    again = engine.executor
+    with pytest.raises(BrokenProcessPool):
+        again.submit(os._exit, 3).result(timeout=60)
+    r = client.post("/v1/machines/paper/diagnoses", content=npz_bytes(record(seed=8)))
+    assert r.status_code == 200 and engine.executor is not again
+
+
+def test_batch_records_of_unregistered_machines_fail_alone(client):
+    data = mcap_bytes(record(seed=6), record(machine="ghost", seed=7))
+    batch = _wait_batch(client, client.post("/v1/batches", files=[("files", ("two.mcap", data, "x"))]).json())
+    (f,) = batch["files"]
+    assert f["status"] == "partial" and f["n_records"] == 2 and "'ghost', which is not registered" in f["error"]
+    assert [r["machine_id"] for r in batch["results"]] == ["paper"]
