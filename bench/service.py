@@ -86,10 +86,11 @@ def main() -> None:
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "COUPLINGDX_LIBRARY_OFFSET_MM": "0", "COUPLINGDX_LIBRARY_ANGLE_MRAD": "0",
-               "COUPLINGDX_LIBRARY_UNBALANCE_KGM": "0", "COUPLINGDX_LOG_JSON": "false"}
+               "COUPLINGDX_LIBRARY_UNBALANCE_KGM": "0", "COUPLINGDX_LOG_JSON": "true"}
         command = [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--data-dir",
                    str(Path(tmp) / "data"), "--dev", "--http", args.http]
-        proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        log = open(os.environ["BENCH_SERVICE_LOG"], "w") if os.environ.get("BENCH_SERVICE_LOG") else subprocess.DEVNULL  # noqa: SIM115
+        proc = subprocess.Popen(command, env=env, stdout=log, stderr=log)
         try:
             started = time.perf_counter()
             while True:
@@ -134,7 +135,7 @@ def main() -> None:
                                       for k, f in enumerate(files)]).json()
             accepted = time.perf_counter() - t0
             while httpx.get(f"{base}/v1/batches/{batch['id']}", timeout=30).json()["status"] != "done":
-                time.sleep(0.1)
+                time.sleep(0.02)
             ingest_s = time.perf_counter() - t0
             print(f"batch: {args.batch_files} MCAP files, {total_mb:.0f} MB; accepted in {accepted:.2f} s, diagnosed "
                   f"in {ingest_s:.2f} s = {total_mb / ingest_s:.0f} MB/s; raw reader {total_mb / reader_s:.0f} MB/s; "

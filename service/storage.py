@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, BinaryIO
 
-__all__ = ["BlobStore", "DataDirLocked", "Repository", "UploadTooLarge", "lock_data_dir", "new_id"]
+__all__ = ["BlobStore", "BlobWriter", "DataDirLocked", "Repository", "UploadTooLarge", "lock_data_dir", "new_id"]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS machines (id TEXT PRIMARY KEY, name TEXT NOT NULL, rig_toml TEXT NOT NULL,
@@ -294,29 +294,20 @@ class BlobStore:
             raise ValueError("not a sha256 digest")
         return self.root / sha256[:2] / sha256[2:]
 
+    def writer(self, *, limit: int) -> BlobWriter:
+        """A new blob, written piece by piece (`BlobWriter.write`) and stored by `BlobWriter.commit`."""
+        return BlobWriter(self, limit)
+
     def put_stream(self, stream: BinaryIO, *, limit: int, chunk: int = 1 << 20) -> tuple[str, int]:
         """Copy a stream into the store in chunks; return (sha256, size). Raise `UploadTooLarge` past ``limit``."""
-        digest = hashlib.sha256()
-        size = 0
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".upload-")
+        writer = self.writer(limit=limit)
         try:
-            with os.fdopen(fd, "wb") as out:
-                while block := stream.read(chunk):
-                    size += len(block)
-                    if size > limit:
-                        raise UploadTooLarge(f"upload larger than the limit of {limit} bytes")
-                    digest.update(block)
-                    out.write(block)
-                out.flush()
-                os.fsync(out.fileno())
-            sha = digest.hexdigest()
-            target = self.path(sha)
-            target.parent.mkdir(exist_ok=True)
-            os.replace(tmp, target)
-            return sha, size
+            while block := stream.read(chunk):
+                writer.write(block)
         except BaseException:
-            Path(tmp).unlink(missing_ok=True)
+            writer.abort()
             raise
+        return writer.commit()
 
     def put_bytes(self, data: bytes) -> str:
         import io
@@ -328,3 +319,48 @@ class BlobStore:
 
     def delete(self, sha256: str) -> None:
         self.path(sha256).unlink(missing_ok=True)
+
+
+class BlobWriter:
+    """One blob being written: hashed and written in one pass to a temporary file in the store, then
+    (`commit`) synced and renamed to its content address; `abort` removes it. Not thread-safe."""
+
+    def __init__(self, store: BlobStore, limit: int) -> None:
+        self._store, self._limit = store, limit
+        self._digest = hashlib.sha256()
+        self.size = 0
+        fd, self._tmp = tempfile.mkstemp(dir=store.root, prefix=".upload-")
+        self._file: BinaryIO | None = os.fdopen(fd, "wb")
+
+    def write(self, data: bytes | memoryview) -> None:
+        if self._file is None:
+            raise ValueError("the blob is already committed or aborted")
+        self.size += len(data)
+        if self.size > self._limit:
+            raise UploadTooLarge(f"upload larger than the limit of {self._limit} bytes")
+        self._digest.update(data)
+        self._file.write(data)
+
+    def commit(self) -> tuple[str, int]:
+        """Make the blob durable (fsync) under its sha256; return (sha256, size)."""
+        if self._file is None:
+            raise ValueError("the blob is already committed or aborted")
+        try:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self._file = None
+            sha = self._digest.hexdigest()
+            target = self._store.path(sha)
+            target.parent.mkdir(exist_ok=True)
+            os.replace(self._tmp, target)
+            return sha, self.size
+        except BaseException:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        Path(self._tmp).unlink(missing_ok=True)

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, status
-from fastapi.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
 
 from diagnostics.errors import RecordFormatError
 from service.deps import EngineDep, require_api_key
 from service.errors import NotFound
 from service.schemas import ERRORS, BatchFilePublic, BatchPublic, DiagnosisSummary, JobPublic
 from service.storage import new_id
+from service.uploads import receive_multipart
 
 __all__ = ["router"]
 
@@ -42,29 +41,20 @@ def _batch(engine, batch_id: str) -> BatchPublic:
                                                    "machine_id": {"type": "string"}}, "required": ["files"]}}}}})
 async def create_batch(request: Request, engine: EngineDep) -> BatchPublic:
     """Accept files at once (returns the batch id); each becomes a job; poll GET /v1/batches/{id}."""
-    if not request.headers.get("content-type", "").startswith("multipart/form-data"):
-        raise RecordFormatError("send the files as multipart/form-data, field 'files'")
-    form = await request.form(max_files=MAX_FILES, max_fields=10)
-    try:
-        uploads = [v for k, v in form.multi_items() if k == "files" and isinstance(v, UploadFile)]
-        if not uploads:
-            raise RecordFormatError("the batch has no files: send them in the multipart field 'files'")
-        machine_id = form.get("machine_id")
-        if machine_id is not None and not isinstance(machine_id, str):
-            raise RecordFormatError("machine_id must be a text field")
-        if machine_id and engine.repo.machine(machine_id) is None:
-            raise NotFound(f"machine {machine_id!r} is not registered")
-        stored = []
-        for upload in uploads:
-            sha, size = await run_in_threadpool(engine.blobs.put_stream, upload.file,
-                                                limit=engine.settings.max_upload_bytes)
-            engine.repo.add_upload(sha, size)
-            engine.metrics.ingest_bytes.inc(size)
-            stored.append(((upload.filename or "file")[:255], sha, size))
-    finally:
-        await form.close()
+    files, fields = await receive_multipart(
+        request.headers.get("content-type"), request.stream(), engine.blobs, file_fields=("files",),
+        text_fields=("machine_id",), max_files=MAX_FILES, max_file_bytes=engine.settings.max_upload_bytes)
+    for f in files:
+        engine.repo.add_upload(f.sha256, f.size)
+        engine.metrics.ingest_bytes.inc(f.size)
+    if not files:
+        raise RecordFormatError("the batch has no files: send them in the multipart field 'files'")
+    machine_id = fields.get("machine_id") or None
+    if machine_id and engine.repo.machine(machine_id) is None:
+        raise NotFound(f"machine {machine_id!r} is not registered")
+    stored = [(f.filename, f.sha256, f.size) for f in files]
     batch_id = new_id("batch")
-    engine.repo.create_batch(batch_id, machine_id or None, stored, "batch_file")
+    engine.repo.create_batch(batch_id, machine_id, stored, "batch_file")
     return _batch(engine, batch_id)
 
 

@@ -149,7 +149,9 @@ def test_batch_of_mcap_files_end_to_end(client):
 def test_batch_errors(client):
     assert client.post("/v1/batches", content=b"x").status_code == 422
     r = client.post("/v1/batches", files=[("other", ("a", b"x"))])
-    assert r.status_code == 422 and "no files" in r.json()["detail"]
+    assert r.status_code == 422 and "unexpected multipart field 'other'" in r.json()["detail"]
+    r = client.post("/v1/batches", data={"machine_id": "paper"}, files=[])
+    assert r.status_code == 422
     r = client.post("/v1/batches", files=[("files", ("bad.mcap", b"not a recording"))])
     assert r.status_code == 202
     batch = r.json()
