@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.signal import resample_poly, welch
+from scipy.signal import firwin, freqz, resample_poly, welch
 
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
 from diagnostics.errors import InsufficientDataError
@@ -28,6 +29,17 @@ DECIMATE_ABOVE_SAMPLES = 1 << 16
 DECIMATED_SAMPLES_PER_ORDER = 5.0
 """After decimation the highest order still has 5 samples per cycle (it sits at 40 % of Nyquist)."""
 _EDGE = 16
+
+
+@lru_cache(maxsize=64)
+def decimation_filter(q: int) -> np.ndarray:
+    """Low-pass FIR for decimating by ``q``: 10 q + 1 taps, Kaiser window for 80 dB.
+
+    The orders sit below 40 % of the decimated Nyquist frequency N, and only content above 1.6 N aliases onto
+    them, so the transition band may span 0.4-1.6 N: this filter is half as long as scipy's default for
+    resample_poly (20 q + 1 taps). Its passband gain (within 1.4e-4 of 1) is divided out of each order.
+    """
+    return firwin(10 * q + 1, 1.0 / q, window=("kaiser", 0.1102 * (80.0 - 8.7)))
 
 
 @dataclass(frozen=True)
@@ -87,10 +99,14 @@ def order_analysis(record: Record, angle: ShaftAngle, config: DiagnosticsConfig 
     pk_pk = [float(np.ptp(c.samples)) for c in channels]
     speed = angle.mean_speed_hz(record.duration_s)
     q = int(fs // (DECIMATED_SAMPLES_PER_ORDER * k_max * speed))
+    gain = np.ones(k_max + 1)
     if n > DECIMATE_ABOVE_SAMPLES and q >= 2:
         # Long, finely sampled records: a linear-phase polyphase low-pass and every q-th sample keep orders
-        # 0..K exact (passband ripple ~1e-4) at a fraction of the cost; the filter's edges are trimmed.
-        data = resample_poly(data, 1, q, axis=1, window=("kaiser", 8.0))[:, _EDGE:-_EDGE]
+        # 0..K (the filter's gain at each order is divided out below) at a fraction of the cost; the
+        # filter's edges are trimmed.
+        taps = decimation_filter(q)
+        gain = np.abs(freqz(taps, worN=np.arange(k_max + 1) * speed, fs=fs)[1])
+        data = resample_poly(data, 1, q, axis=1, window=taps)[:, _EDGE:-_EDGE]
         t = t[::q][_EDGE : _EDGE + data.shape[1]]
         data = data[:, : len(t)]
         fs, n = fs / q, len(t)
@@ -119,12 +135,13 @@ def order_analysis(record: Record, angle: ShaftAngle, config: DiagnosticsConfig 
         coef = np.empty(k_max + 1, dtype=complex)
         coef[0] = beta[0, j]
         coef[1:] = beta[1::2, j] - 1j * beta[2::2, j]
+        coef /= gain
         sigma = np.empty(k_max + 1)
         for k in orders:
             centre = max(k, 0.5) * speed
             band = (freqs >= centre - 0.4 * speed) & (freqs <= centre + 0.4 * speed) & (freqs > 0)
             level = float(np.median(psd[j, band])) if band.any() else float(np.median(psd[j, 1:]))
-            sigma[k] = math.sqrt(max(level, 0.0) * fs / n) / (math.sqrt(2.0) if k == 0 else 1.0)
+            sigma[k] = math.sqrt(max(level, 0.0) * fs / n) / (math.sqrt(2.0) if k == 0 else 1.0) / gain[k]
         out.append(OrderSpectrum(channel=c.name, kind=c.kind, station=c.station, probe_angle_rad=c.probe_angle_rad,
                                  orders=orders, coefficients=coef, sigma=sigma, pk_pk=pk_pk[j]))
     return tuple(out)

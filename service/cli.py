@@ -115,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--data-dir", type=Path, default=None, help="data directory (default ./couplingdx-data)")
     serve.add_argument("--dev", action="store_true", help="development mode: loopback requests need no API key")
     serve.add_argument("--http", choices=("auto", "httptools", "h11"), default="auto",
-                       help="uvicorn's HTTP parser (default auto: httptools, which is installed with couplingdx)")
+                       help="uvicorn's HTTP parser (default auto: httptools if installed, else h11)")
     keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True,
                                                                   parser_class=_Parser)
     create = keys.add_parser("create", help="create an API key (printed once; only its hash is stored)")

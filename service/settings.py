@@ -30,7 +30,8 @@ class Settings(BaseSettings):
     max_record_channels: int = Field(256, ge=1)
     """Most channels in one record (a record of a million one-sample channels is refused, not ground through)."""
     job_workers: int = Field(2, ge=1, le=16)
-    """Threads that run jobs (each batch file's diagnoses go to the pool of diagnosis processes)."""
+    """Threads that run jobs; each batch file is read and diagnosed whole in one diagnosis process (or Dask
+    worker), so two threads keep two cores busy."""
     library_speed_rpm: str = "2400:3600:7"
     library_offset_mm: str = "0:0.5:11"
     library_angle_mrad: str = "0:8.8:9"

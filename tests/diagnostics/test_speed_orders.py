@@ -143,3 +143,19 @@ def test_cdr_fast_and_generic_paths_agree(rng):
     f32 = data.astype("<f4")
     plain32 = b"\x00\x01\x00\x00" + struct.pack("<III", 0, 0, f32.size) + f32.tobytes()
     assert np.allclose(decode_ros2_multiarray(plain32, "<f4"), f32)
+
+
+def test_decimation_is_exact_for_noise_free_orders():
+    """The decimation filter's passband gain is divided out: orders 1..8 of a long record come out as if the
+    record were fitted at its full rate (to 1e-7, against the filter's own 1.4e-4 ripple)."""
+    fs, f = 10_000.0, 51.3
+    n = 150_000
+    t = np.arange(n) / fs
+    amplitudes = {k: 1.0 / k for k in range(1, 9)}
+    x = sum(a * np.cos(k * 2 * math.pi * f * t + 0.3 * k) for k, a in amplitudes.items())
+    record = Record(machine_id="long", sample_rate_hz=fs, speed_hz=f,
+                    channels=(Channel(name="c", kind="torsional", samples=x, station=4),))
+    (spec,) = order_analysis(record, ShaftAngle(f, 0.0, "known", False))
+    for k, a in amplitudes.items():
+        assert spec.amplitude[k] == pytest.approx(a, rel=1e-7), k
+        assert spec.phase_rad[k] == pytest.approx(math.remainder(0.3 * k, 2 * math.pi), abs=1e-7)

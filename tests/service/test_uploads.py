@@ -101,3 +101,23 @@ def test_the_batch_route_answers_a_form_without_files_with_a_reason(client):
     body = b'--b\r\nContent-Disposition: form-data; name="machine_id"\r\n\r\npaper\r\n--b--\r\n'
     r = client.post("/v1/batches", content=body, headers={"content-type": "multipart/form-data; boundary=b"})
     assert r.status_code == 422 and "the batch has no files" in r.json()["detail"]
+
+
+def test_an_endless_batch_upload_is_413_and_leaves_no_partial_file(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from tests.service.conftest import make_settings
+
+    with TestClient(create_app(make_settings(tmp_path, max_upload_bytes=200_000))) as c:
+        head = b'--b\r\nContent-Disposition: form-data; name="files"; filename="f"\r\n\r\n'
+
+        def body():
+            yield head
+            for _ in range(100):
+                yield b"z" * 10_000  # never closes the part
+
+        r = c.post("/v1/batches", content=body(), headers={"content-type": "multipart/form-data; boundary=b"})
+        assert r.status_code == 413 and "limit" in r.json()["detail"]
+        uploads = c.app.state.engine.blobs.root
+        assert not [p for p in uploads.rglob("*") if p.is_file()]
