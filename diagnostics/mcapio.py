@@ -285,6 +285,8 @@ class _ChannelInfo:
     expected_blocks: int = 0
     """The channel's message count in the file's statistics (0 if unknown): sizes ``samples`` at its
     first block."""
+    hint_cap: int = 0
+    """Most samples that hint may reserve (from the file's size)."""
     header: bytes = b""
     """The rate and unit fields of this channel's last canonical protobuf block, already validated: later
     blocks that start with the same bytes need only their samples decoded."""
@@ -374,7 +376,7 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
     warnings: list[str] = []
     truncated = False
     started = False
-    expected_blocks = _message_counts(stream)
+    expected_blocks, hint_cap = _message_counts(stream)
     try:
         reader = StreamReader(stream, emit_chunks=True, validate_crcs=data_section_crc,
                               record_size_limit=max_chunk_bytes)
@@ -385,7 +387,7 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
             else:
                 inner = (record,)
             for item in inner:
-                _take(item, schemas, channels, metadata, machines, expected_blocks)
+                _take(item, schemas, channels, metadata, machines, expected_blocks, hint_cap)
     except RecordFormatError:
         raise
     except Exception as exc:  # noqa: BLE001 - every failure of the reader or a decoder becomes one clear message
@@ -450,26 +452,32 @@ def _decompressed(chunk: Chunk, limit: int) -> Chunk:
     return replace(chunk, compression="", data=data)
 
 
-def _message_counts(stream: BinaryIO) -> Mapping[int, int]:
+def _message_counts(stream: BinaryIO) -> tuple[Mapping[int, int], int]:
     """Messages per channel id from the file's summary statistics, when the stream is seekable and the file
-    has them (a truncated recording has not): only a hint for sizing arrays, so any failure means none."""
+    has them (a truncated recording has not): only a hint for sizing arrays, so any failure means none.
+
+    A summary may lie, so the second value caps any channel's hint at twice the file's size in samples
+    (real vibration data compress far less than 2:1): a hint never reserves much more than the file's
+    size, and a file of zeros simply grows its arrays."""
     try:
         if not stream.seekable():
-            return {}
+            return {}, 0
         start = stream.tell()
         try:
+            size = stream.seek(0, io.SEEK_END) - start
+            stream.seek(start)
             summary = SeekingReader(stream, validate_crcs=False).get_summary()
         finally:
             stream.seek(start)
         counts = summary.statistics.channel_message_counts if summary and summary.statistics else {}
-        return {int(k): int(v) for k, v in counts.items() if 0 < v}
+        return {int(k): int(v) for k, v in counts.items() if 0 < v}, 2 * max(size, 0) // 8
     except Exception:  # noqa: BLE001 - a missing or corrupt summary is no error: the records are read in order
-        return {}
+        return {}, 0
 
 
 def _take(item: Any, schemas: dict[int, Schema], channels: dict[int, _ChannelInfo | None],
           metadata: dict[str, dict[str, str]], machines: dict[str, dict[str, str]],
-          expected_blocks: Mapping[int, int]) -> None:
+          expected_blocks: Mapping[int, int], hint_cap: int) -> None:
     if type(item) is Message:
         _take_message(item, channels)
     elif isinstance(item, Schema):
@@ -479,6 +487,7 @@ def _take(item: Any, schemas: dict[int, Schema], channels: dict[int, _ChannelInf
             info = _channel_info(item, schemas.get(item.schema_id))
             if info is not None:
                 info.expected_blocks = expected_blocks.get(item.id, 0)
+                info.hint_cap = hint_cap
             channels[item.id] = info
     elif isinstance(item, Metadata):
         metadata[item.name] = dict(item.metadata)
@@ -522,8 +531,11 @@ def _append(info: _ChannelInfo, log_time_ns: int, block: np.ndarray, rate_hz: fl
     end = info.filled + block.size
     if end > info.samples.size:
         if info.filled == 0:  # np.empty, not resize: numpy advises huge pages only for fresh allocations
-            hint = min(info.expected_blocks * block.size, MAX_PREALLOCATED_SAMPLES)
-            info.samples = np.empty(max(end, hint, 4096))
+            hint = min(info.expected_blocks * block.size, info.hint_cap, MAX_PREALLOCATED_SAMPLES)
+            try:
+                info.samples = np.empty(max(end, hint, 4096))
+            except MemoryError:  # a strict overcommit policy refuses the reservation: grow instead
+                info.samples = np.empty(max(end, 4096))
         else:
             info.samples.resize(max(end, 2 * info.samples.size), refcheck=False)
     info.samples[info.filled : end] = block

@@ -305,12 +305,15 @@ def test_a_summary_that_overstates_the_message_count_changes_nothing(monkeypatch
 
     record = _record(n=4000)
     data = _bytes([record], derived=False)
-    monkeypatch.setattr(mcapio, "_message_counts", lambda stream: dict.fromkeys(range(1, 10), 10 ** 12))
-    (got,) = read_mcap(data).records
-    assert _same(got, record)
-    monkeypatch.setattr(mcapio, "_message_counts", lambda stream: dict.fromkeys(range(1, 10), 1))
-    (got,) = read_mcap(data).records
-    assert _same(got, record)
+    real_counts = mcapio._message_counts
+    counts, cap = real_counts(io.BytesIO(data))
+    assert counts and cap == 2 * len(data) // 8
+    for lie in (10**12, 1):  # overstated (capped by the file's size, then by the limit), understated (grows)
+        for lie_cap in (cap, 10**15):
+            monkeypatch.setattr(mcapio, "_message_counts",
+                                lambda stream, n=lie, c=lie_cap: (dict.fromkeys(range(1, 10), n), c))
+            (got,) = read_mcap(data).records
+            assert _same(got, record)
 
 
 def test_a_block_laid_out_unusually_mid_channel_is_decoded_in_full(rng):
