@@ -14,7 +14,8 @@ Message schemas read: ``couplingdx.WaveformBlock`` (sample_rate_hz, unit, sample
 blocks' spacing (rate) and the SI default (unit, with a warning). Waveform payloads are decoded into
 numpy with ``np.frombuffer`` on the packed sample field: the protobuf and ROS 2 Python decoders convert
 every sample to a Python float, which is an order of magnitude slower; the tests check our decoders
-against theirs.
+against theirs. Each block is copied as it is read into one array per channel (sized from the file's
+statistics when it has them), so a read needs about the samples' own size in memory.
 
 Robustness: records are read in file order with CRC validation, so a truncated recording still yields
 its complete blocks (the records are marked truncated, with a warning); a chunk whose declared
