@@ -29,6 +29,7 @@ from service.storage import BlobStore, Repository
 from simulator.config import RigConfig
 from simulator.examples import reference_rig
 from simulator.sweep import Grid, build_library, parse_axis
+from simulator.workers import exit_with_parent
 
 __all__ = ["Engine", "LibraryNotReady", "RecordOutcome", "RetryJob", "UnknownMachine"]
 
@@ -273,6 +274,7 @@ def _worker_init() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
+    exit_with_parent()
 
 
 def _worker_bases(library_path: str) -> LibraryBases:

@@ -29,6 +29,7 @@ from simulator.errors import ModelError, SimulatorError
 from simulator.periodic import solve_periodic
 from simulator.results import SIGNATURE_ORDERS, channel_keys, signature_from_orbit
 from simulator.variants import variant_of
+from simulator.workers import exit_with_parent
 
 __all__ = [
     "BuildInterrupted",
@@ -204,7 +205,7 @@ class _Inline(_Executor):
 
 class _Pool(_Executor):
     def __init__(self, workers: int) -> None:
-        self.pool = ProcessPoolExecutor(max_workers=workers)
+        self.pool = ProcessPoolExecutor(max_workers=workers, initializer=exit_with_parent)
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         return self.pool.submit(fn, *args)
