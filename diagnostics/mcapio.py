@@ -15,7 +15,8 @@ blocks' spacing (rate) and the SI default (unit, with a warning). Waveform paylo
 numpy with ``np.frombuffer`` on the packed sample field: the protobuf and ROS 2 Python decoders convert
 every sample to a Python float, which is an order of magnitude slower; the tests check our decoders
 against theirs. Each block is copied as it is read into one array per channel (sized from the file's
-statistics when it has them), so a read needs about the samples' own size in memory.
+statistics when it has them), so a read needs about the samples' own size in memory beyond the file's
+bytes (twice that for blocks out of time order, which are sorted by a copy).
 
 Robustness: records are read in file order with CRC validation, so a truncated recording still yields
 its complete blocks (the records are marked truncated, with a warning); a chunk whose declared
@@ -377,7 +378,7 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
     warnings: list[str] = []
     truncated = False
     started = False
-    expected_blocks, hint_cap = _message_counts(stream)
+    expected_blocks, hint_cap = _message_counts(stream, max_chunk_bytes)
     try:
         reader = StreamReader(stream, emit_chunks=True, validate_crcs=data_section_crc,
                               record_size_limit=max_chunk_bytes)
@@ -453,13 +454,14 @@ def _decompressed(chunk: Chunk, limit: int) -> Chunk:
     return replace(chunk, compression="", data=data)
 
 
-def _message_counts(stream: BinaryIO) -> tuple[Mapping[int, int], int]:
+def _message_counts(stream: BinaryIO, max_record_bytes: int) -> tuple[Mapping[int, int], int]:
     """Messages per channel id from the file's summary statistics, when the stream is seekable and the file
     has them (a truncated recording has not): only a hint for sizing arrays, so any failure means none.
 
     A summary may lie, so the second value caps any channel's hint at twice the file's size in samples
-    (real vibration data compress far less than 2:1): a hint never reserves much more than the file's
-    size, and a file of zeros simply grows its arrays."""
+    (real vibration data compress far less than 2:1; a file of zeros simply grows its arrays). What a
+    hint reserves beyond the samples stays virtual (never written) and is released when the array is
+    trimmed. A forged summary offset can at worst make this a second pass over the file."""
     try:
         if not stream.seekable():
             return {}, 0
@@ -467,7 +469,7 @@ def _message_counts(stream: BinaryIO) -> tuple[Mapping[int, int], int]:
         try:
             size = stream.seek(0, io.SEEK_END) - start
             stream.seek(start)
-            summary = SeekingReader(stream, validate_crcs=False).get_summary()
+            summary = SeekingReader(stream, validate_crcs=False, record_size_limit=max_record_bytes).get_summary()
         finally:
             stream.seek(start)
         counts = summary.statistics.channel_message_counts if summary and summary.statistics else {}
@@ -505,7 +507,10 @@ def _take_message(item: Message, channels: dict[int, _ChannelInfo | None]) -> No
     data = item.data
     header = info.header
     if header and data.startswith(header):
-        packed = _packed_doubles(data, len(header))
+        try:
+            packed = _packed_doubles(data, len(header))
+        except ValueError:  # malformed: the full decoder below says so, naming the channel and message
+            packed = None
         if packed is not None:
             _append(info, item.log_time, packed[0], info.header_rate_hz)
             return
@@ -521,9 +526,9 @@ def _take_message(item: Message, channels: dict[int, _ChannelInfo | None]) -> No
     if unit and info.unit is None:
         info.unit = unit
     rate = rate or info.rate_hz
-    if info.decode == "protobuf":
+    if info.decode == "protobuf":  # only a wholly canonical block: its one rate field is the rate just checked
         end = _canonical_header(data)
-        if end is not None:
+        if end is not None and _packed_doubles(data, end) is not None:
             info.header, info.header_rate_hz = data[:end], rate
     _append(info, item.log_time, samples, rate)
 

@@ -33,11 +33,11 @@ _EDGE = 16
 
 @lru_cache(maxsize=64)
 def decimation_filter(q: int) -> np.ndarray:
-    """Low-pass FIR for decimating by ``q``: 10 q + 1 taps, Kaiser window for 80 dB.
+    """Low-pass FIR for decimating by ``q``: 10 q + 1 taps, Kaiser window designed for 80 dB (78-80 dB).
 
     The orders sit below 40 % of the decimated Nyquist frequency N, and only content above 1.6 N aliases onto
     them, so the transition band may span 0.4-1.6 N: this filter is half as long as scipy's default for
-    resample_poly (20 q + 1 taps). Its passband gain (within 1.4e-4 of 1) is divided out of each order.
+    resample_poly (20 q + 1 taps). Its passband gain (within 2e-4 of 1) is divided out of each order.
     """
     return firwin(10 * q + 1, 1.0 / q, window=("kaiser", 0.1102 * (80.0 - 8.7)))
 

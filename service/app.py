@@ -103,7 +103,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         lock = lock_data_dir(settings.data_dir)
         repo = Repository(settings.data_dir / "couplingdx.sqlite")
-        engine = Engine(settings, repo, BlobStore(settings.data_dir / "blobs"), metrics)
+        blobs = BlobStore(settings.data_dir / "blobs")
+        swept = blobs.sweep_partial()  # uploads a killed process left half-written (their requests failed)
+        engine = Engine(settings, repo, blobs, metrics)
         engine.ensure_default_machine()
         blas = threadpool_limits(limits=1, user_api="blas")  # small matrices: threads only contend
         engine.executor.submit(int).result(timeout=120)  # start the diagnosis workers before the first request
@@ -111,7 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner.start()
         app.state.settings, app.state.engine, app.state.runner = settings, engine, runner
         log.info("service started", extra={"data_dir": str(settings.data_dir), "dev_mode": settings.dev_mode,
-                                           "version": code_version()})
+                                           "version": code_version(), "partial_uploads_removed": swept})
         try:
             yield
         finally:

@@ -31,7 +31,11 @@ from simulator.examples import reference_rig
 from simulator.sweep import Grid, build_library, parse_axis
 from simulator.workers import exit_with_parent
 
-__all__ = ["Engine", "LibraryNotReady", "RecordOutcome", "RetryJob", "UnknownMachine"]
+__all__ = ["BatchTask", "Engine", "LibraryNotReady", "RecordOutcome", "RetryJob", "UnknownMachine"]
+
+BatchTask = tuple[str, str, dict[str, Any]] | str | None
+"""Per machine, for a batch worker: (library path, rig TOML, library info), None while the library is being
+built, or why the machine's records cannot be diagnosed."""
 
 log = logging.getLogger("couplingdx.service")
 
@@ -60,7 +64,9 @@ class Engine:
         self.settings, self.repo, self.blobs, self.metrics = settings, repo, blobs, metrics
         self._info: dict[str, dict[str, Any]] = {}
         self._pool_failures: dict[str, int] = {}
+        """Batch jobs whose pool broke under them: they run again alone (`_run_solo`)."""
         self._lock = threading.Lock()
+        self._solo_lock = threading.Lock()
         # Diagnoses are CPU-bound and hold the GIL for much of their time: they run in worker processes,
         # as many as there are cores (or on a Dask cluster), and the requests beyond that wait their turn.
         self.dask_client: Any = None
@@ -74,21 +80,33 @@ class Engine:
             self.executor = _process_pool()
 
     async def run_in_pool(self, fn: Any, *args: Any) -> Any:
-        """Run ``fn(*args)`` on the diagnosis executor from async code; a pool broken by a dead worker is
-        replaced and the call tried once more, and a second death is `RetryJob` (a 503)."""
+        """Run ``fn(*args)`` on the diagnosis executor from async code.
+
+        When a worker dies every call in flight fails, so a broken pool is replaced and the call run again
+        alone (`_run_solo`); only a death there is this call's doing: `RetryJob`, a 503.
+        """
         import asyncio
 
         loop = asyncio.get_running_loop()
-        for attempt in range(2):
-            executor = self.executor
+        executor = self.executor
+        try:
+            return await loop.run_in_executor(executor, fn, *args)
+        except BrokenProcessPool:
+            self.replace_broken_pool(executor)
+        try:
+            return await loop.run_in_executor(None, self._run_solo, fn, *args)
+        except BrokenProcessPool:
+            raise RetryJob("a diagnosis worker process died on this request (out of memory?)") from None
+
+    def _run_solo(self, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` in a fresh one-worker pool, one such call at a time: a worker that dies here
+        was killed by this call, not by another one sharing its pool."""
+        with self._solo_lock:
+            pool = _process_pool(workers=1)
             try:
-                return await loop.run_in_executor(executor, fn, *args)
-            except BrokenProcessPool:
-                self.replace_broken_pool(executor)
-                if attempt:
-                    raise RetryJob("a diagnosis worker process died twice on this request; retry shortly") \
-                        from None
-        raise AssertionError("unreachable")
+                return pool.submit(fn, *args).result()
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
 
     def replace_broken_pool(self, broken: Executor) -> None:
         """A worker process died (killed, out of memory): start a new pool so later diagnoses still run."""
@@ -146,14 +164,16 @@ class Engine:
     def diagnosis_task(self, machine_id: str) -> tuple[str, str, dict[str, Any]]:
         """What a worker needs to diagnose for ``machine_id``: library path, rig TOML, library info.
 
-        Raises `LibraryNotReady` (queueing a build if none exists) while the library is not built.
+        Raises `LibraryNotReady` while the library is not built, queueing a build if none exists or the
+        last one failed.
         """
         rig = self.machine_rig(machine_id)
         rig_hash = rig.config_hash()
         lib = self.repo.library(rig_hash)
-        if lib is None or lib["status"] != "ready":
-            job = lib["job_id"] if lib else self.request_library(rig)
-            raise LibraryNotReady(machine_id, job, lib["status"] if lib else "queued")
+        if lib is None or lib["status"] == "failed":
+            raise LibraryNotReady(machine_id, self.request_library(rig), "queued")
+        if lib["status"] != "ready":
+            raise LibraryNotReady(machine_id, lib["job_id"], lib["status"])
         return str(lib["path"]), rig.to_toml_text(), self._library_info(rig_hash, lib["path"])
 
     def _library_info(self, rig_hash: str, path: str) -> dict[str, Any]:
@@ -167,19 +187,26 @@ class Engine:
                 self._info[rig_hash] = info
         return info
 
-    def batch_tasks(self, machine_id: str | None) -> dict[str, tuple[str, str, dict[str, Any]] | None]:
-        """What a worker needs to diagnose a batch file's records: per registered machine (only ``machine_id``
-        when the batch names one) its diagnosis task, or None while its library is not built. A snapshot
-        from the database, so it costs no rig parsing and queues no library build."""
+    def batch_tasks(self, machine_id: str | None) -> dict[str, BatchTask]:
+        """What a worker needs to diagnose a batch file's records, per registered machine (only ``machine_id``
+        when the batch names one): its diagnosis task; None while its library is being built; or the
+        reason it has no usable library. A snapshot from the database: no rig parsing, no build queued."""
         rows = [self.repo.machine(machine_id)] if machine_id else self.repo.machines()
-        tasks: dict[str, tuple[str, str, dict[str, Any]] | None] = {}
+        tasks: dict[str, BatchTask] = {}
         for row in rows:
             if row is None:
                 continue
             lib = self.repo.library(row["rig_hash"])
-            ready = lib is not None and lib["status"] == "ready"
-            tasks[row["id"]] = (str(lib["path"]), row["rig_toml"], self._library_info(row["rig_hash"], lib["path"])) \
-                if ready else None
+            if lib is None or lib["status"] not in ("ready", "failed"):
+                tasks[row["id"]] = None
+            elif lib["status"] == "failed":
+                tasks[row["id"]] = f"the signature library of machine {row['id']!r} failed to build: {lib['error']}"
+            else:
+                try:
+                    tasks[row["id"]] = (str(lib["path"]), row["rig_toml"],
+                                        self._library_info(row["rig_hash"], lib["path"]))
+                except DiagnosticsError as exc:
+                    tasks[row["id"]] = f"the signature library of machine {row['id']!r} is unreadable: {exc}"
         return tasks
 
     def build_library_job(self, job: dict[str, Any]) -> dict[str, Any]:
@@ -188,6 +215,16 @@ class Engine:
         path = self.library_path(payload["rig_hash"])
         partial = path.with_name(path.name + ".partial")
         resume = SignatureLibrary.load(partial) if partial.exists() else None
+        try:
+            library, stats = self._build(rig, path, partial, resume, job)
+        except Exception as exc:
+            self.repo.set_library(payload["rig_hash"], status="failed", job_id=job["id"], error=str(exc))
+            raise
+        self.repo.set_library(payload["rig_hash"], status="ready", path=str(path), job_id=job["id"])
+        return {"points": len(library), "computed": stats.computed, "reused": stats.reused, "path": str(path)}
+
+    def _build(self, rig: RigConfig, path: Path, partial: Path, resume: SignatureLibrary | None,
+               job: dict[str, Any]) -> tuple[SignatureLibrary, Any]:
         library, stats = build_library(
             rig, self.grid(), workers=self.settings.library_workers, dask_address=self.settings.dask_address,
             resume=resume, basis_step_hz=self.settings.library_basis_step_rpm / 60.0,
@@ -196,8 +233,7 @@ class Engine:
         )
         library.save(path)
         partial.unlink(missing_ok=True)
-        self.repo.set_library(payload["rig_hash"], status="ready", path=str(path), job_id=job["id"])
-        return {"points": len(library), "computed": stats.computed, "reused": stats.reused, "path": str(path)}
+        return library, stats
 
     # diagnoses
     def check_record(self, record: Record) -> None:
@@ -213,22 +249,28 @@ class Engine:
         p = job["payload"]
         batch_id, position, sha = p["batch_id"], p["position"], p["sha256"]
         self.repo.set_batch_file(batch_id, position, status="running")
+        args = (diagnose_file_in_worker, str(self.blobs.path(sha)), p.get("machine_id"),
+                self.batch_tasks(p.get("machine_id")), self.settings.max_record_samples,
+                self.settings.max_record_channels)
+        solo = job["id"] in self._pool_failures
         executor = self.executor
         try:
-            outcomes = executor.submit(diagnose_file_in_worker, str(self.blobs.path(sha)), p.get("machine_id"),
-                                       self.batch_tasks(p.get("machine_id")), self.settings.max_record_samples,
-                                       self.settings.max_record_channels).result()
+            outcomes = self._run_solo(*args) if solo else executor.submit(*args).result()
         except (DiagnosticsError, OSError) as exc:
             self.repo.set_batch_file(batch_id, position, status="failed", error=str(exc))
             raise
         except BrokenProcessPool:
-            self.replace_broken_pool(executor)
-            self._pool_failures[job["id"]] = failures = self._pool_failures.get(job["id"], 0) + 1
-            if failures < 2:  # the pool may have broken before this file: run it once more
-                raise RetryJob("the diagnosis worker pool broke; the file is queued again") from None
+            if not solo:  # every file in flight sees a worker's death: this one runs again, alone
+                self.replace_broken_pool(executor)
+                self._pool_failures[job["id"]] = 1
+                raise RetryJob("the diagnosis worker pool broke; the file is queued again, to run alone") \
+                    from None
+            self._pool_failures.pop(job["id"], None)
             self.repo.set_batch_file(batch_id, position, status="failed",
-                                     error="the diagnosis worker died on this file twice (out of memory?)")
+                                     error="the diagnosis worker died on this file, alone in its pool (out of "
+                                           "memory?)")
             raise
+        self._pool_failures.pop(job["id"], None)
         pending = next((o.machine_id for o in outcomes if o.library_pending), None)
         if pending is not None:
             self.diagnosis_task(pending)  # raises LibraryNotReady, queueing the build if none is under way
@@ -262,19 +304,21 @@ class RecordOutcome:
     """The record's machine has no library yet: the file is run again once it is built."""
 
 
-def _process_pool() -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=max(1, len(os.sched_getaffinity(0))),
-                               mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
+def _process_pool(workers: int | None = None) -> ProcessPoolExecutor:
+    """Diagnosis workers, one per core by default (spawned: the service process runs threads)."""
+    return ProcessPoolExecutor(max_workers=workers or max(1, len(os.sched_getaffinity(0))),
+                               mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init,
+                               initargs=(os.getpid(),))
 
 
 _WORKER_BASES: dict[str, LibraryBases] = {}
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int) -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
-    exit_with_parent()
+    exit_with_parent(parent_pid)
 
 
 def _worker_bases(library_path: str) -> LibraryBases:
@@ -292,21 +336,22 @@ def diagnose_record_in_worker(library_path: str, rig_toml: str, info: dict[str, 
     return diagnose(record, _worker_bases(library_path), coupling_stations=stations, library=info).to_dict()
 
 
-def diagnose_file_in_worker(path: str, machine_id: str | None,
-                            tasks: dict[str, tuple[str, str, dict[str, Any]] | None], max_samples: int,
+def diagnose_file_in_worker(path: str, machine_id: str | None, tasks: dict[str, BatchTask], max_samples: int,
                             max_channels: int) -> list[RecordOutcome]:
     """Read a stored upload and diagnose each of its records for its machine (``machine_id`` overrides the
     record's own); a file that cannot be read raises, a record that cannot be diagnosed is an outcome."""
+    records = read_all(path)
+    machines = [machine_id or record.machine_id for record in records]
+    pending = next((m for m in machines if m in tasks and tasks[m] is None), None)
+    if pending is not None:  # diagnose nothing until every library the file needs is built
+        return [RecordOutcome(machines.index(pending), pending, library_pending=True)]
     outcomes = []
-    for index, record in enumerate(read_all(path)):
-        machine = machine_id or record.machine_id
-        if machine not in tasks:
-            outcomes.append(RecordOutcome(index, machine, error=f"record {index} names machine {machine!r}, which "
-                                                                "is not registered"))
+    for index, (record, machine) in enumerate(zip(records, machines, strict=True)):
+        task = tasks.get(machine, f"record {index} names machine {machine!r}, which is not registered")
+        if isinstance(task, str):
+            outcomes.append(RecordOutcome(index, machine, error=f"record {index}: {task}"
+                                          if not task.startswith("record ") else task))
             continue
-        task = tasks[machine]
-        if task is None:
-            return [RecordOutcome(index, machine, library_pending=True)]
         try:
             check_limits(record, max_samples, max_channels)
             outcomes.append(RecordOutcome(index, machine, doc=diagnose_record_in_worker(*task, record)))

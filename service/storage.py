@@ -294,6 +294,14 @@ class BlobStore:
             raise ValueError("not a sha256 digest")
         return self.root / sha256[:2] / sha256[2:]
 
+    def sweep_partial(self) -> int:
+        """Remove the temporary files of uploads a killed process left half-written; return how many.
+        Only safe while no upload runs (at start-up, under the data directory's lock)."""
+        stale = list(self.root.glob(".upload-*"))
+        for path in stale:
+            path.unlink(missing_ok=True)
+        return len(stale)
+
     def writer(self, *, limit: int) -> BlobWriter:
         """A new blob, written piece by piece (`BlobWriter.write`) and stored by `BlobWriter.commit`."""
         return BlobWriter(self, limit)
@@ -319,6 +327,14 @@ class BlobStore:
 
     def delete(self, sha256: str) -> None:
         self.path(sha256).unlink(missing_ok=True)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 class BlobWriter:
@@ -352,8 +368,11 @@ class BlobWriter:
             self._file = None
             sha = self._digest.hexdigest()
             target = self._store.path(sha)
-            target.parent.mkdir(exist_ok=True)
+            if not target.parent.exists():
+                target.parent.mkdir(exist_ok=True)
+                _fsync_dir(self._store.root)
             os.replace(self._tmp, target)
+            _fsync_dir(target.parent)  # the rename itself must survive a power loss
             return sha, self.size
         except BaseException:
             self.abort()

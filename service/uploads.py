@@ -1,9 +1,10 @@
 """Multipart uploads streamed straight into the blob store: python-multipart parses the request body as
 it arrives, and each file part is hashed and written in the same pass (no spooled copy to read back).
 
-Writes go to the page cache from the event loop (tens of microseconds per received chunk); making a file
-durable (fsync, rename to its sha256), which can block for long, runs in a thread as soon as its part
-ends, while the next part is still being received. A malformed body, an unexpected field or too many files is a
+The parser runs on the event loop and only copies each file's bytes into a buffer; hashing and writing
+run in a thread, a megabyte at a time (a write can block for long when the disk falls behind); making a
+file durable (fsync, rename to its sha256) runs in a thread as soon as its part ends, while the next
+part is still being received. A malformed body, an unexpected field or too many files is a
 `RecordFormatError` (422); a file over the limit is `UploadTooLarge` (413); whatever was half-written by
 a failed request is removed.
 """
@@ -23,6 +24,8 @@ from service.storage import BlobStore, BlobWriter
 __all__ = ["StoredFile", "receive_multipart"]
 
 MAX_TEXT_BYTES = 4096
+FLUSH_BYTES = 1 << 20
+"""A file part's bytes are handed to its writer's thread in pieces of about this size."""
 
 
 @dataclass(frozen=True)
@@ -51,9 +54,9 @@ class _Parts:
         self._name = ""
         self._filename = ""
         self._writer: BlobWriter | None = None
+        self._buffer = bytearray()
         self._text: bytearray | None = None
-        self.finished: list[tuple[str, str, BlobWriter]] = []
-        """File parts complete since the caller last looked (to be committed)."""
+        self._ready: list[tuple[BlobWriter, bytearray, bool]] = []
 
     def callbacks(self) -> dict[str, object]:
         return {"on_part_begin": self.on_part_begin, "on_header_field": self.on_header_field,
@@ -97,7 +100,7 @@ class _Parts:
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         if self._writer is not None:
-            self._writer.write(memoryview(data)[start:end])
+            self._buffer += memoryview(data)[start:end]
         elif self._text is not None:
             self._text += data[start:end]
             if len(self._text) > MAX_TEXT_BYTES:
@@ -105,7 +108,8 @@ class _Parts:
 
     def on_part_end(self) -> None:
         if self._writer is not None:
-            self.finished.append((self._name, self._filename, self._writer))
+            self._ready.append((self._writer, self._buffer, True))
+            self._buffer = bytearray()
         elif self._text is not None:
             try:
                 self.texts[self._name] = self._text.decode("utf-8")
@@ -115,6 +119,15 @@ class _Parts:
 
     def on_end(self) -> None:
         self.ended = True
+
+    def drain(self, threshold: int) -> list[tuple[BlobWriter, bytearray, bool]]:
+        """Bytes to hand to writers, in order: (writer, data, whether its part is complete). The part still
+        being received is included once ``threshold`` bytes of it are buffered."""
+        ready, self._ready = self._ready, []
+        if self._writer is not None and len(self._buffer) >= max(threshold, 1):
+            ready.append((self._writer, self._buffer, False))
+            self._buffer = bytearray()
+        return ready
 
 
 async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes], blobs: BlobStore, *,
@@ -129,14 +142,20 @@ async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes]
     parser = MultipartParser(params[b"boundary"], parts.callbacks())  # type: ignore[arg-type]
     loop = asyncio.get_running_loop()
     commits: list[asyncio.Future[tuple[str, int]]] = []
+
+    async def hand_over(threshold: int) -> None:
+        for writer, data, complete in parts.drain(threshold):
+            if data:
+                await loop.run_in_executor(None, writer.write, data)
+            if complete:  # durable in a thread while the next part arrives
+                commits.append(loop.run_in_executor(None, writer.commit))
+
     try:
         async for chunk in body:
             parser.write(chunk)
-            for _, _, writer in parts.finished:  # durable in a thread while the next part arrives
-                commits.append(loop.run_in_executor(None, writer.commit))
-            parts.finished.clear()
+            await hand_over(FLUSH_BYTES)
         parser.finalize()
-        commits += [loop.run_in_executor(None, writer.commit) for _, _, writer in parts.finished]
+        await hand_over(FLUSH_BYTES)
         if not parts.ended:
             raise RecordFormatError("the multipart body ends before its closing boundary")
         stored = await asyncio.gather(*commits)
@@ -153,7 +172,9 @@ async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes]
 
 async def _discard(parts: _Parts, commits: list[asyncio.Future[tuple[str, int]]]) -> None:
     """Remove what a failed request half-wrote; complete files already committed stay (content-addressed,
-    they may be another batch's too)."""
-    await asyncio.gather(*commits, return_exceptions=True)
-    for _, _, writer in parts.files:
-        writer.abort()
+    they may be another batch's too). Files still open are removed even if this wait is cancelled."""
+    try:
+        await asyncio.gather(*commits, return_exceptions=True)
+    finally:
+        for _, _, writer in parts.files:
+            writer.abort()

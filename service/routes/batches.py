@@ -44,14 +44,14 @@ async def create_batch(request: Request, engine: EngineDep) -> BatchPublic:
     files, fields = await receive_multipart(
         request.headers.get("content-type"), request.stream(), engine.blobs, file_fields=("files",),
         text_fields=("machine_id",), max_files=MAX_FILES, max_file_bytes=engine.settings.max_upload_bytes)
-    for f in files:
-        engine.repo.add_upload(f.sha256, f.size)
-        engine.metrics.ingest_bytes.inc(f.size)
     if not files:
         raise RecordFormatError("the batch has no files: send them in the multipart field 'files'")
     machine_id = fields.get("machine_id") or None
     if machine_id and engine.repo.machine(machine_id) is None:
         raise NotFound(f"machine {machine_id!r} is not registered")
+    for f in files:
+        engine.repo.add_upload(f.sha256, f.size)
+        engine.metrics.ingest_bytes.inc(f.size)
     stored = [(f.filename, f.sha256, f.size) for f in files]
     batch_id = new_id("batch")
     engine.repo.create_batch(batch_id, machine_id, stored, "batch_file")

@@ -306,12 +306,12 @@ def test_a_summary_that_overstates_the_message_count_changes_nothing(monkeypatch
     record = _record(n=4000)
     data = _bytes([record], derived=False)
     real_counts = mcapio._message_counts
-    counts, cap = real_counts(io.BytesIO(data))
+    counts, cap = real_counts(io.BytesIO(data), 2**20)
     assert counts and cap == 2 * len(data) // 8
     for lie in (10**12, 1):  # overstated (capped by the file's size, then by the limit), understated (grows)
         for lie_cap in (cap, 10**15):
             monkeypatch.setattr(mcapio, "_message_counts",
-                                lambda stream, n=lie, c=lie_cap: (dict.fromkeys(range(1, 10), n), c))
+                                lambda stream, limit, n=lie, c=lie_cap: (dict.fromkeys(range(1, 10), n), c))
             (got,) = read_mcap(data).records
             assert _same(got, record)
 
@@ -332,3 +332,13 @@ def test_a_block_laid_out_unusually_mid_channel_is_decoded_in_full(rng):
                            (int(200e6), encode_waveform_protobuf(fs, "rad", parts[2], 2))], fs)
     (record,) = read_mcap(data).records
     np.testing.assert_array_equal(record.channels[0].samples, np.concatenate(parts))
+
+
+def test_a_rate_that_an_unusual_block_overrides_is_not_taken_for_the_channels_rate(rng):
+    """protobuf's last-field-wins: a block whose second rate field says 2000 Hz is read at 2000 Hz, but
+    later canonical blocks at 1000 Hz must not inherit it through the per-channel fast path."""
+    fs = 1000.0
+    first = encode_waveform_protobuf(fs, "rad", rng.standard_normal(100), 0) + b"\x09" + struct.pack("<d", 2000.0)
+    blocks = [(0, first), (int(100e6), encode_waveform_protobuf(fs, "rad", rng.standard_normal(100), 1))]
+    with pytest.raises(RecordFormatError, match="different sample rates"):
+        read_mcap(_waveform_file(blocks, fs))

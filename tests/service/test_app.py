@@ -303,3 +303,46 @@ def test_batch_records_of_unregistered_machines_fail_alone(client):
     (f,) = batch["files"]
     assert f["status"] == "partial" and f["n_records"] == 2 and "'ghost', which is not registered" in f["error"]
     assert [r["machine_id"] for r in batch["results"]] == ["paper"]
+
+
+def test_files_in_flight_when_a_worker_dies_are_run_again_alone_not_failed(client):
+    import os
+
+    engine = client.app.state.engine
+    pool = engine.executor
+    files = [("files", (f"f{k}.mcap", mcap_bytes(record(seed=20 + k, duration_s=6.0)), "x")) for k in range(6)]
+    batch = client.post("/v1/batches", files=files).json()
+    deadline = time.monotonic() + 60
+    while batch["files_done"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+        batch = client.get(f"/v1/batches/{batch['id']}").json()
+    assert 0 < batch["files_done"] < 6, "the kill must land mid-batch"
+    pool.submit(os._exit, 3)  # a worker dies (as to the OOM killer) while others diagnose innocent files
+    batch = _wait_batch(client, batch, timeout=120)
+    assert batch["status"] == "done" and batch["files_done"] == 6 and batch["files_failed"] == 0
+    assert engine.executor is not pool
+
+
+def test_a_call_that_kills_its_worker_alone_is_the_one_blamed(client):
+    import os
+    from concurrent.futures.process import BrokenProcessPool
+
+    engine = client.app.state.engine
+    pool = engine.executor
+    with pytest.raises(BrokenProcessPool):
+        engine._run_solo(os._exit, 3)
+    assert engine.executor is pool and pool.submit(int).result(timeout=60) == 0  # the shared pool is untouched
+
+
+def test_machines_without_a_usable_library_fail_only_their_own_records(client):
+    engine = client.app.state.engine
+    rig_toml = engine.repo.machine("paper")["rig_toml"]
+    engine.repo.upsert_machine("broken", "library file gone", rig_toml, "f" * 64)
+    engine.repo.set_library("f" * 64, status="ready", path=str(engine.settings.data_dir / "missing.cdxlib"))
+    engine.repo.upsert_machine("failed", "library build failed", rig_toml, "e" * 64)
+    engine.repo.set_library("e" * 64, status="failed", error="boom")
+    data = mcap_bytes(record(seed=30), record(machine="broken", seed=31), record(machine="failed", seed=32))
+    batch = _wait_batch(client, client.post("/v1/batches", files=[("files", ("three.mcap", data, "x"))]).json())
+    (f,) = batch["files"]
+    assert f["status"] == "partial" and [r["machine_id"] for r in batch["results"]] == ["paper"]
+    assert "'broken' is unreadable" in f["error"] and "'failed' failed to build: boom" in f["error"]

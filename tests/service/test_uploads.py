@@ -121,3 +121,12 @@ def test_an_endless_batch_upload_is_413_and_leaves_no_partial_file(tmp_path):
         assert r.status_code == 413 and "limit" in r.json()["detail"]
         uploads = c.app.state.engine.blobs.root
         assert not [p for p in uploads.rglob("*") if p.is_file()]
+
+
+def test_partial_uploads_left_by_a_killed_process_are_swept(tmp_path):
+    blobs = BlobStore(tmp_path / "blobs")
+    kept = blobs.put_bytes(b"complete")
+    writer = blobs.writer(limit=100)
+    writer.write(b"half")  # then the process dies: the temporary file stays
+    assert blobs.sweep_partial() == 1
+    assert _leftovers(blobs) == [kept[2:]] and blobs.read(kept) == b"complete"
