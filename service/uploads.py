@@ -2,7 +2,8 @@
 it arrives, and each file part is hashed and written in the same pass (no spooled copy to read back).
 
 The parser runs on the event loop and only copies each file's bytes into a buffer; hashing and writing
-run in a thread, a megabyte at a time (a write can block for long when the disk falls behind); making a
+run in a thread, a megabyte at a time and one piece per file in flight, overlapping the parsing of the
+next (a write can block for long when the disk falls behind, and then the upload waits); making a
 file durable (fsync, rename to its sha256) runs in a thread as soon as its part ends, while the next
 part is still being received. A malformed body, an unexpected field or too many files is a
 `RecordFormatError` (422); a file over the limit is `UploadTooLarge` (413); whatever was half-written by
@@ -14,6 +15,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator, Collection
 from dataclasses import dataclass
+from typing import Any
 
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
@@ -142,12 +144,19 @@ async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes]
     parser = MultipartParser(params[b"boundary"], parts.callbacks())  # type: ignore[arg-type]
     loop = asyncio.get_running_loop()
     commits: list[asyncio.Future[tuple[str, int]]] = []
+    writing: dict[int, asyncio.Future[None]] = {}  # per writer, the piece being written (one at a time)
 
     async def hand_over(threshold: int) -> None:
         for writer, data, complete in parts.drain(threshold):
+            previous = writing.pop(id(writer), None)
+            if previous is not None:
+                await previous  # backpressure: a writer holds at most one piece in flight
             if data:
-                await loop.run_in_executor(None, writer.write, data)
+                writing[id(writer)] = loop.run_in_executor(None, writer.write, data)
             if complete:  # durable in a thread while the next part arrives
+                last = writing.pop(id(writer), None)
+                if last is not None:
+                    await last
                 commits.append(loop.run_in_executor(None, writer.commit))
 
     try:
@@ -160,17 +169,17 @@ async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes]
             raise RecordFormatError("the multipart body ends before its closing boundary")
         stored = await asyncio.gather(*commits)
     except FormParserError as exc:
-        await _discard(parts, commits)
+        await _discard(parts, [*writing.values(), *commits])
         raise RecordFormatError(f"malformed multipart body: {exc}") from None
     except BaseException:
-        await _discard(parts, commits)
+        await _discard(parts, [*writing.values(), *commits])
         raise
     files = [StoredFile(field=name, filename=filename, sha256=sha, size=size)
              for (name, filename, _), (sha, size) in zip(parts.files, stored, strict=True)]
     return files, parts.texts
 
 
-async def _discard(parts: _Parts, commits: list[asyncio.Future[tuple[str, int]]]) -> None:
+async def _discard(parts: _Parts, commits: list[asyncio.Future[Any]]) -> None:
     """Remove what a failed request half-wrote; complete files already committed stay (content-addressed,
     they may be another batch's too). Files still open are removed even if this wait is cancelled."""
     try:
