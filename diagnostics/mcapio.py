@@ -565,7 +565,7 @@ def _runs(info: _ChannelInfo, max_gap_samples: float, warnings: list[str]) -> li
         samples = np.concatenate([samples[offsets[i] : offsets[i + 1]] for i in order])
         times, sizes, rates = times[order], sizes[order], rates[order]
         offsets = np.concatenate(([0], np.cumsum(sizes)))
-    _frozen(samples)
+    samples.setflags(write=False)
     unknown = np.isnan(rates)
     if unknown.any():
         inferred = _infer_rate(times, sizes)
@@ -610,11 +610,6 @@ def _run_bounds(times_ns: np.ndarray, sizes: np.ndarray, rates_hz: np.ndarray,
         bounds.append((lo, hi))
         lo = hi
     return bounds
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr.setflags(write=False)
-    return arr
 
 
 def _infer_rate(times_ns: np.ndarray, sizes: np.ndarray) -> float | None:

@@ -63,7 +63,7 @@ class Engine:
     def __init__(self, settings: Settings, repo: Repository, blobs: BlobStore, metrics: Metrics) -> None:
         self.settings, self.repo, self.blobs, self.metrics = settings, repo, blobs, metrics
         self._info: dict[str, dict[str, Any]] = {}
-        self._pool_failures: dict[str, int] = {}
+        self._solo_jobs: set[str] = set()
         """Batch jobs whose pool broke under them: they run again alone (`_run_solo`)."""
         self._lock = threading.Lock()
         self._solo_lock = threading.Lock()
@@ -236,9 +236,6 @@ class Engine:
         return library, stats
 
     # diagnoses
-    def check_record(self, record: Record) -> None:
-        check_limits(record, self.settings.max_record_samples, self.settings.max_record_channels)
-
     def count(self, docs: list[dict[str, Any]]) -> None:
         for doc in docs:
             self.metrics.diagnoses.labels(condition=doc["condition"]).inc()
@@ -252,7 +249,7 @@ class Engine:
         args = (diagnose_file_in_worker, str(self.blobs.path(sha)), p.get("machine_id"),
                 self.batch_tasks(p.get("machine_id")), self.settings.max_record_samples,
                 self.settings.max_record_channels)
-        solo = job["id"] in self._pool_failures
+        solo = job["id"] in self._solo_jobs
         executor = self.executor
         try:
             outcomes = self._run_solo(*args) if solo else executor.submit(*args).result()
@@ -262,15 +259,15 @@ class Engine:
         except BrokenProcessPool:
             if not solo:  # every file in flight sees a worker's death: this one runs again, alone
                 self.replace_broken_pool(executor)
-                self._pool_failures[job["id"]] = 1
+                self._solo_jobs.add(job["id"])
                 raise RetryJob("the diagnosis worker pool broke; the file is queued again, to run alone") \
                     from None
-            self._pool_failures.pop(job["id"], None)
+            self._solo_jobs.discard(job["id"])
             self.repo.set_batch_file(batch_id, position, status="failed",
                                      error="the diagnosis worker died on this file, alone in its pool (out of "
                                            "memory?)")
             raise
-        self._pool_failures.pop(job["id"], None)
+        self._solo_jobs.discard(job["id"])
         pending = next((o.machine_id for o in outcomes if o.library_pending), None)
         if pending is not None:
             self.diagnosis_task(pending)  # raises LibraryNotReady, queueing the build if none is under way
@@ -347,10 +344,9 @@ def diagnose_file_in_worker(path: str, machine_id: str | None, tasks: dict[str, 
         return [RecordOutcome(machines.index(pending), pending, library_pending=True)]
     outcomes = []
     for index, (record, machine) in enumerate(zip(records, machines, strict=True)):
-        task = tasks.get(machine, f"record {index} names machine {machine!r}, which is not registered")
+        task = tasks.get(machine, f"it names machine {machine!r}, which is not registered")
         if isinstance(task, str):
-            outcomes.append(RecordOutcome(index, machine, error=f"record {index}: {task}"
-                                          if not task.startswith("record ") else task))
+            outcomes.append(RecordOutcome(index, machine, error=f"record {index}: {task}"))
             continue
         try:
             check_limits(record, max_samples, max_channels)
