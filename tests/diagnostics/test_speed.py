@@ -92,6 +92,75 @@ def test_a_pure_1x_gives_the_speed_not_half_of_it(rng):
         assert angle.mean_speed_hz(2.0) == pytest.approx(f, rel=1e-4)
 
 
+def test_a_faint_1x_beside_even_orders_gives_the_fundamental_in_a_wide_range(rng):
+    """2X, 4X, 6X at 48 Hz and a 1X of 5 % searched over 20-100 Hz: 48 Hz explains the 48 Hz line, 96 Hz
+    cannot, though it explains nearly as much power and has the stronger 1X."""
+    f = 48.0
+    x = sum(a * np.cos(k * 2 * math.pi * f * T + k) for k, a in ((1, 0.05), (2, 1.0), (4, 0.6), (6, 0.3)))
+    record = _record([x + 0.05 * rng.standard_normal(T.size)])
+    assert shaft_angle(record, speed_range_hz=(20.0, 100.0)).mean_speed_hz(2.0) == pytest.approx(f, rel=1e-4)
+
+
+def test_even_orders_alone_in_a_wide_range_are_a_machine_with_a_1x(rng):
+    """Lines at 96, 192 and 288 Hz only, 20-100 Hz allowed: a machine at 48 Hz and one at 96 Hz explain the
+    same lines, and residual unbalance always gives a 1X, so 96 Hz (the stated rule, pinned)."""
+    x = sum(a * np.cos(k * 2 * math.pi * 48.0 * T + k) for k, a in ((2, 1.0), (4, 0.6), (6, 0.3)))
+    record = _record([x + 0.05 * rng.standard_normal(T.size)])
+    assert shaft_angle(record, speed_range_hz=(20.0, 100.0)).mean_speed_hz(2.0) == pytest.approx(96.0, rel=1e-4)
+
+
+def _mains_comb(rng, amplitude):
+    return sum(a * np.cos(2 * math.pi * 50.0 * h * T + rng.uniform(0, 6))
+               for h, a in ((1, amplitude), (2, amplitude), (3, amplitude), (4, 0.05), (5, 0.05)))
+
+
+def test_a_weak_1x_beside_a_strong_mains_comb_is_the_shaft(rng):
+    """A healthy machine on 8 probes: a lone 1X of 40 times the noise energy per probe, under pickup 45 dB
+    stronger at 50, 100 and 150 Hz (and faint at 200, 250 Hz). The comb explains more energy as a machine at
+    50 Hz than the 1X does, and the skirt of its lines beyond their mask outscores the 1X in the spectrum: the
+    1X is the shaft all the same (10 trials), within 3 stated uncertainties, and within 0.1 % unless the
+    speed is said to rest on weak lines."""
+    for _ in range(10):
+        f = rng.uniform(40.5, 44.0)
+        channels = [0.1 * np.cos(2 * math.pi * f * T + rng.uniform(0, 6)) + _mains_comb(rng, 3.0)
+                    + rng.standard_normal(T.size) for _ in range(8)]
+        angle = shaft_angle(_record(channels), speed_range_hz=(40.0, 60.0))
+        error = abs(angle.mean_speed_hz(2.0) - f)
+        assert error < 3 * angle.uncertainty_hz
+        assert error < 1e-3 * f or any("weak lines" in w for w in angle.warnings)
+
+
+def test_a_machine_on_the_mains_frequency_is_warned_and_uncertain_by_a_resolution(rng):
+    """Orders 1-3 of a machine at exactly 50 Hz and no pickup: the speed, with the synchronous warning and an
+    uncertainty of the resolution (1 / 2 s), since pickup there could not be told from it."""
+    x = sum(a * np.cos(k * 2 * math.pi * 50.0 * T + 0.3 * k) for k, a in ((1, 1.0), (2, 0.5), (3, 0.2)))
+    angle = shaft_angle(_record([x + 0.1 * rng.standard_normal(T.size)]), speed_range_hz=(40.0, 60.0))
+    assert angle.mean_speed_hz(2.0) == pytest.approx(50.0, abs=0.01)
+    assert angle.uncertainty_hz >= 0.5 and any("runs synchronously" in w for w in angle.warnings)
+
+
+def test_a_machine_within_a_resolution_of_pickup_states_an_uncertainty_that_covers_it(rng):
+    """A weak 1X at 50.27 Hz under stronger pickup at 50 Hz in a 2 s record (half a resolution apart): whether
+    it is resolved or taken for the pickup, the truth lies within 3 stated uncertainties (8 trials)."""
+    for _ in range(8):
+        x = 0.2 * np.cos(2 * math.pi * 50.27 * T + rng.uniform(0, 6)) + _mains_comb(rng, 0.5)
+        angle = shaft_angle(_record([x + 0.1 * rng.standard_normal(T.size)]), speed_range_hz=(40.0, 60.0))
+        assert abs(angle.mean_speed_hz(2.0) - 50.27) < 3 * angle.uncertainty_hz
+
+
+def test_a_clean_drifting_record_is_within_its_uncertainty(rng):
+    """Noise 1e-5 of the 1X, a drift of 0.4 % over the record: the error within twice the stated uncertainty
+    (the Cramer-Rao bound alone, some 1e-7 of the speed, is below what the whitening and the speed model hold
+    to; the stated floor is not)."""
+    f, duration = 47.3, 2.0
+    shaft = 0.4 + 2 * math.pi * f * (T + 0.004 * (T**2 / (2 * duration) - T / 2))
+    channels = [sum(a * np.cos(k * shaft + k) for k, a in ((1, 1.0), (2, 0.4), (3, 0.1)))
+                + 1e-5 * rng.standard_normal(T.size) for _ in range(4)]
+    angle = shaft_angle(_record(channels), speed_range_hz=(40.0, 60.0))
+    assert abs(angle.mean_speed_hz(duration) - f) < 2 * angle.uncertainty_hz
+    assert angle.uncertainty_hz < 1e-4 * f
+
+
 def test_the_reported_uncertainty_matches_the_spread(rng):
     """The Cramer-Rao bound of a real sinusoid's frequency (24 sigma^2 / (A^2 (2 pi)^2 N T^2)) against 40 trials."""
     f = 43.21
