@@ -16,8 +16,11 @@ A diagnosis checked only on records of its own model and solver proves self-cons
   flexible-coupling misalignment models give (a dominant lateral 2X at the coupling, no torsion);
 - the sensors are a field installation's: gains off by up to +-`gain_spread`, probe directions off by a
   few degrees, static gaps off by tens of micrometres, coloured noise (broadband, 1/f, mains at 50 or 60 Hz
-  with harmonics), a keyphasor with jitter, a finite rise time and either polarity (notch or projection)
-  at a known angle, a slow speed drift, and now and then a dead channel left out.
+  with harmonics), a keyphasor with jitter, a finite rise time and either polarity (notch or projection),
+  a slow speed drift, and now and then a dead channel left out;
+- the machine's registration is not the truth either: the keyphasor angle is off by a few degrees, the
+  operating range is wider than the speeds the machine runs at, machines differ in how far their gaps are
+  off (the diagnosis assumes one figure), and a slow-roll reference is stated to 2 µm whatever it holds to.
 """
 
 from __future__ import annotations
@@ -71,16 +74,24 @@ class FieldRealism:
     one more model error the diagnosis must tolerate)."""
     gain_spread: float = 0.1
     probe_angle_error_rad: float = math.radians(3.0)
-    gap_error_m: float = 30e-6
-    reference_gap_error_m: float = 2e-6
-    """Error of a slow-roll reference gap (thermal growth between the reference and the record)."""
+    gap_error_m: tuple[float, float] = (10e-6, 60e-6)
+    """Range of a machine's RMS static-gap error (log-uniform per machine): the diagnosis assumes one figure
+    (30 µm by default), the machines it meets are better or worse than that."""
+    reference_gap_error_m: tuple[float, float] = (1e-6, 5e-6)
+    """Range of a machine's RMS slow-roll reference error (thermal growth between the reference and the record,
+    log-uniform per machine); its registration states `registered_reference_gap_error_m` whatever it is."""
+    registered_reference_gap_error_m: float = 2e-6
+    keyphasor_angle_error_rad: float = math.radians(3.0)
+    """RMS error of the keyphasor angle as registered (a mark placed or measured by hand)."""
+    speed_range_margin: float = 0.1
+    """The registered operating range is the drawn speed range widened by up to this fraction at each end."""
     noises: tuple[FieldNoise, ...] = (LAB, FIELD)
     keyphasor_jitter_rad: float = 5e-3
     """Largest RMS jitter of the keyphasor edges as shaft angle."""
     dead_channel_probability: float = 0.1
     max_drift_fraction: float = 0.005
     reverse_rotation_probability: float = 0.5
-    flexible_2x_1x: tuple[float, float] = (1.0, 4.0)
+    flexible_2x_1x: tuple[float, float] = (0.6, 4.0)
     """Range of the 2X/1X ratio the flexible-coupling force gives at the coupling's probes."""
     flexible_2x_m: tuple[float, float] = (2e-6, 20e-6)
     """Range of the 2X amplitude at the coupling's probes (log-uniform): a misalignment a plant would notice."""
@@ -264,6 +275,8 @@ def field_record(rig: RigConfig, layout: SensorLayout, *, rng: np.random.Generat
     keys = channel_keys(model)
     channels: list[Channel] = []
     references: dict[str, float] = {}
+    gap_rms = _log_uniform(rng, realism.gap_error_m)
+    reference_rms = _log_uniform(rng, realism.reference_gap_error_m)
     for probe in layout.probes:
         body = model.body_index(probe.station, sensor_body(keys, probe.station))  # type: ignore[arg-type]
         x, y = values[r[dof(body, X)]], values[r[dof(body, Y)]]
@@ -271,7 +284,7 @@ def field_record(rig: RigConfig, layout: SensorLayout, *, rng: np.random.Generat
         for suffix, kind, nominal in pair:
             actual = nominal + float(rng.normal(0.0, realism.probe_angle_error_rad))
             gain = float(rng.uniform(1 - realism.gain_spread, 1 + realism.gain_spread))
-            gap = float(rng.normal(0.0, realism.gap_error_m))
+            gap = float(rng.normal(0.0, gap_rms))
             signal = (gain * (x * math.cos(actual) + y * math.sin(actual)) + gap
                       + _coloured(rng, n, sample_rate_hz, noise.lateral_m, noise, mains_hz))
             stated = -nominal if reverse else nominal  # a machine turning y -> x is the mirror image
@@ -279,7 +292,7 @@ def field_record(rig: RigConfig, layout: SensorLayout, *, rng: np.random.Generat
             channels.append(Channel(name=name, kind=kind, samples=signal, station=probe.station,
                                     probe_angle_rad=stated))
             if reference_gaps:  # a slow-roll reading: the probe's own zero, good to the thermal growth since
-                references[name] = gap + float(rng.normal(0.0, realism.reference_gap_error_m))
+                references[name] = gap + float(rng.normal(0.0, reference_rms))
     for station in layout.torsional:
         body = model.body_index(station, sensor_body(keys, station))  # type: ignore[arg-type]
         gain = float(rng.uniform(1 - realism.gain_spread, 1 + realism.gain_spread))
@@ -302,19 +315,26 @@ def field_record(rig: RigConfig, layout: SensorLayout, *, rng: np.random.Generat
                     provenance=(f"simulator.field: {family} coupling, reference path "
                                 f"({realism.steps_per_rev} steps/rev)"
                                 f", perturbed rig, field sensors",))
-    machine = {"keyphasor_angle_deg": math.degrees(-keyphasor_angle if reverse else keyphasor_angle),
+    registered_angle = keyphasor_angle + float(rng.normal(0.0, realism.keyphasor_angle_error_rad))
+    low, high = (edge * (1.0 + sign * float(rng.uniform(0.0, realism.speed_range_margin)))
+                 for edge, sign in zip(speed_range_hz, (-1.0, 1.0)))
+    machine = {"keyphasor_angle_deg": math.degrees(-registered_angle if reverse else registered_angle),
                "rotation": "y_to_x" if reverse else "x_to_y",
-               "speed_range_rpm": [speed_range_hz[0] * 60.0, speed_range_hz[1] * 60.0],
+               "speed_range_rpm": [low * 60.0, high * 60.0],
                "coupling_stations": [s for c in rig.couplings for s in c.stations]}
     if reference_gaps:
         machine["reference_gaps_um"] = {k: v * 1e6 for k, v in references.items() if k not in dead}
-        machine["reference_gap_uncertainty_um"] = realism.reference_gap_error_m * 1e6
+        machine["reference_gap_uncertainty_um"] = realism.registered_reference_gap_error_m * 1e6
     truth = FieldTruth(
         condition=condition, family=family, offset_m=offset_m, angle_rad=angle_rad,
         direction_rad=(-direction if reverse else direction) % (2 * math.pi), unbalance_kg_m=unbalance_kg_m,
         speed_hz=speed_hz, noise=noise, stable=stable, machine=machine, rig_factors=factors, dead_channels=dead,
         flexible_2x_1x=ratio)
     return record, truth
+
+
+def _log_uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
+    return float(math.exp(rng.uniform(math.log(bounds[0]), math.log(bounds[1]))))
 
 
 def _add_flexible_force(model: RigModel, speed_hz: float, harmonics: np.ndarray, direction: float,

@@ -62,7 +62,7 @@ def test_a_flexible_coupling_record_has_a_dominant_2x_and_no_torsional_signature
     record, truth = field_record(paper_rig, SensorLayout.full(paper_rig), rng=rng, condition="parallel_misalignment",
                                  family="flexible", offset_m=0.0, angle_rad=0.0, unbalance_kg_m=1e-3, speed_hz=47.0,
                                  speed_range_hz=RANGE, realism=realism, duration_s=1.5)
-    assert 1.0 <= truth.flexible_2x_1x <= 4.0
+    assert 0.6 <= truth.flexible_2x_1x <= 4.0
     t = np.arange(record.n_samples) / record.sample_rate_hz
     theta = record.channel("st4_theta").samples
     odd = abs(np.mean(theta * np.exp(-2j * math.pi * 47.0 * t)))
@@ -101,3 +101,21 @@ def test_a_field_evaluation_set_writes_records_and_their_machines(paper_rig, tmp
         record = read(out / line["file"])
         assert record.duration_s == pytest.approx(1.0)
         assert ("keyphasor" in [c.kind for c in record.channels]) == line["keyphasor"]
+
+
+def test_the_registration_is_not_the_truth(paper_rig):
+    """The machine metadata a field record comes with is an operator's: a wider operating range than the
+    speeds drawn, a keyphasor angle off by a few degrees, a reference gap stated to 2 µm whatever it holds to."""
+    realism = FieldRealism(steps_per_rev=128, dead_channel_probability=0.0, keyphasor_angle_error_rad=0.05,
+                           speed_range_margin=0.1, reference_gap_error_m=(20e-6, 20e-6))
+    record, truth = field_record(paper_rig, SensorLayout.lateral_only(paper_rig), rng=np.random.default_rng(5),
+                                 condition="healthy", family="gear", offset_m=0.0, angle_rad=0.0,
+                                 unbalance_kg_m=1e-3, speed_hz=47.0, speed_range_hz=RANGE, realism=realism,
+                                 duration_s=0.5, reference_gaps=True)
+    low, high = truth.machine["speed_range_rpm"]
+    assert RANGE[0] * 54 <= low <= RANGE[0] * 60 and RANGE[1] * 60 <= high <= RANGE[1] * 66
+    assert (low, high) != (RANGE[0] * 60, RANGE[1] * 60)
+    assert truth.machine["reference_gap_uncertainty_um"] == pytest.approx(2.0)
+    errors = [truth.machine["reference_gaps_um"][c.name] * 1e-6 - float(np.mean(c.samples))
+              for c in record.channels if c.kind.startswith("lateral")]
+    assert np.sqrt(np.mean(np.square(errors))) > 5e-6  # the stated 2 µm is optimistic for this machine
