@@ -17,7 +17,7 @@ sinusoid: 24 sigma^2 / (A^2 (2 pi)^2 N T^2)).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -74,6 +74,16 @@ class _Spectrum:
     still pulls a weak order sitting near it."""
     unmasked: np.ndarray
     """``total`` before the mains lines were masked."""
+    _peaks: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+
+    def peaks(self, half: int) -> np.ndarray:
+        """``total`` max-filtered over +-``half`` bins, kept: the search reads the same few widths hundreds of
+        times per record."""
+        if half not in self._peaks:
+            from scipy.ndimage import maximum_filter1d
+
+            self._peaks[half] = maximum_filter1d(self.total, size=2 * half + 1, mode="nearest")
+        return self._peaks[half]
 
     def total_unmasked_at(self, f: float) -> float:
         return float(self.unmasked[int(round(f / self.df))])
@@ -157,8 +167,6 @@ def _order_power(spectrum: _Spectrum, candidates: np.ndarray, order: int, drift_
     """Largest whitened power per channel within the line's width around ``order`` x candidate: the window's
     main lobe, widened by the smear of a speed drifting by ``drift_fraction`` over the record; zero where that
     order is above the Nyquist frequency."""
-    from scipy.ndimage import maximum_filter1d
-
     total = spectrum.total
     df = spectrum.df
     idx = np.round(order * candidates / df).astype(int)
@@ -167,7 +175,7 @@ def _order_power(spectrum: _Spectrum, candidates: np.ndarray, order: int, drift_
     inside = idx < total.size - 1
     for half in np.unique(halves[inside]):
         pick = inside & (halves == half)
-        out[pick] = maximum_filter1d(total, size=2 * int(half) + 1, mode="nearest")[idx[pick]]
+        out[pick] = spectrum.peaks(int(half))[idx[pick]]
     return out / spectrum.n_channels
 
 
