@@ -12,7 +12,8 @@ evaluation sets (`simulator.evalset`):
 
 diagnoses every record with the machine metadata an operator registers (speed range, keyphasor angle,
 rotation, coupling stations) and prints, per set, per answering tier and per layout: accuracy on detectable
-records (healthy and unbalance may be confused with each other), healthy or unbalance called misaligned,
+records (healthy and unbalance may be confused with each other; "detectable" by the diagnosis's own detection
+limit, so beside it the accuracy on all records judged by the truth alone), healthy or unbalance called misaligned,
 `unknown` among records inside the model's scope, flexible-coupling records called misalignment, the median
 magnitude error and the coverage of the 95 % intervals, the misalignment direction error, the speed error of
 records without keyphasor, and the median diagnosis time.
@@ -162,6 +163,11 @@ def report(results: list[dict]) -> None:
             part = [r for r in detectable if tier == "any" or r["diagnosis"].method == tier]
             right = sum(_right(r["truth"], r["diagnosis"].condition) for r in part)
             print(f"   accuracy on detectable records, tier {tier:<10}: {_percent(right, len(part))}")
+        right = sum(_right(r["truth"], r["diagnosis"].condition) for r in subset)
+        print(f"   accuracy on all records (truth only, whatever the limit), tier any: {_percent(right, len(subset))}")
+        misaligned = [r for r in subset if r["truth"]["condition"] in MISALIGNED]
+        found = sum(r["diagnosis"].condition in MISALIGNED for r in misaligned)
+        print(f"   misaligned records called some misalignment, all records: {_percent(found, len(misaligned))}")
         benign = [r for r in subset if r["truth"]["condition"] in BENIGN]
         wrong = sum(r["diagnosis"].condition in MISALIGNED for r in benign)
         print(f"   healthy or unbalance called misaligned: {_percent(wrong, len(benign))}")
