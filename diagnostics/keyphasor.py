@@ -27,7 +27,16 @@ def keyphasor_events(x: np.ndarray, fs: float, *, hysteresis: float = 0.2) -> tu
     a short low one a notch (its falling edges). Each edge is the interpolated crossing of the midpoint,
     located between the hysteresis thresholds, so noise on a slow edge cannot make two events.
     """
-    low, high = (float(v) for v in np.percentile(x, [0.5, 99.5]))
+    times, polarity = np.zeros(0), "flat"
+    for tails in ((0.5, 99.5), (0.01, 99.99)):  # a mark under 0.5 % of a revolution hides inside the first
+        times, polarity = _events(x, fs, hysteresis, *np.percentile(x, tails))
+        if times.size >= 3:
+            break
+    return times, polarity
+
+
+def _events(x: np.ndarray, fs: float, hysteresis: float, low: float, high: float) -> tuple[np.ndarray, str]:
+    """`keyphasor_events` with the pulse's two levels given."""
     if not high > low:
         return np.zeros(0), "flat"
     mid = 0.5 * (low + high)
@@ -92,13 +101,26 @@ def from_keyphasor(x: np.ndarray, fs: float, name: str, config: DiagnosticsConfi
     dof = max(len(t_edges) - degree - 1, 1)
     jitter_rev = float(np.sqrt(np.sum(residual**2) / dof)) if len(t_edges) > degree + 1 else 0.0
     duration = (len(x) - 1) / fs
-    uncertainty = jitter_rev / max(duration, 1e-12) * math.sqrt(12.0 / len(t_edges)) + 1e-12
+    span = max(float(t_edges[-1] - t_edges[0]), 1e-12)
+    uncertainty = jitter_rev / span * math.sqrt(12.0 / len(t_edges)) + 1e-12
+    uncovered = max(float(t_edges[0]), duration - float(t_edges[-1]))
+    if uncovered * abs(float(f0)) > 2.0:  # more than two revolutions without a pulse at an end
+        warnings.append(
+            f"keyphasor channel {name!r} pulses cover only {t_edges[0]:.2f}-{t_edges[-1]:.2f} s of the "
+            f"{duration:.2f} s record: the shaft angle outside is extrapolated from its speed and drift")
+    extrapolated_rad = 2.0 * math.pi * _prediction_sigma(t_edges, degree, jitter_rev, (0.0, duration))
     if polarity == "notch":
         warnings.append(f"keyphasor channel {name!r} is a notch (negative-going): its falling edges mark the shaft")
     return ShaftAngle(speed_hz=float(f0), uncertainty_hz=uncertainty, source="keyphasor", phase_known=True,
                       drift_hz_s=float(drift), phase0_rad=float(2.0 * math.pi * c + keyphasor_angle_rad),
-                      phase_error_rad=max(2.0 * math.pi * jitter_rev, config.phase_error_rad),
+                      phase_error_rad=max(2.0 * math.pi * jitter_rev, extrapolated_rad, config.phase_error_rad),
                       warnings=tuple(warnings))
 
 
-# --- spectral estimate
+def _prediction_sigma(t_edges: np.ndarray, degree: int, jitter_rev: float, ends: tuple[float, float]) -> float:
+    """Standard error (revolutions) of the fitted shaft angle at the record's ends: the jitter at the pulses,
+    growing past the first and last of them (the polynomial extrapolated)."""
+    design = np.vander(t_edges - t_edges.mean(), degree + 1)
+    inverse = np.linalg.pinv(design.T @ design)
+    at = np.vander(np.asarray(ends) - t_edges.mean(), degree + 1)
+    return float(jitter_rev * np.sqrt(np.max(np.einsum("ij,jk,ik->i", at, inverse, at))))

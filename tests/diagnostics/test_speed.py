@@ -233,3 +233,31 @@ def test_drift_is_followed_without_a_keyphasor(rng):
 def test_no_line_at_all_is_a_clear_error(rng):
     with pytest.raises(InsufficientDataError, match="cannot estimate the shaft speed"):
         shaft_angle(_record([rng.standard_normal(T.size)]), DiagnosticsConfig(), speed_range_hz=(40.0, 60.0))
+
+
+def test_a_mark_narrower_than_half_a_percent_of_a_revolution_is_found():
+    """A 1° projection (0.3 % of a revolution) at 50 kHz: the 99.5th percentile is the baseline, the pulses
+    are found all the same."""
+    fs = 50000.0
+    t = np.arange(int(2 * fs)) / fs
+    phi = 2 * math.pi * 45.0 * t + 0.4
+    angle = shaft_angle(_record([np.zeros_like(t)], keyphasor=_pulse(phi, width=math.radians(1.0)), fs=fs))
+    assert angle.source == "keyphasor" and angle.speed_hz == pytest.approx(45.0, rel=1e-5)
+    assert abs(math.remainder(float(angle(t[:1])[0] - phi[0]), 2 * math.pi)) < 0.02
+
+
+def test_a_keyphasor_that_stops_mid_record_is_warned_and_its_phase_error_grows(rng):
+    """Pulses over the first half only: the angle in the second half is extrapolated; the diagnosis says so
+    and the phase error grows with the time past the last pulse."""
+    phi = 2 * math.pi * 45.0 * T + 0.3
+    jitter = 0.01 * rng.standard_normal(200)
+    rev = np.floor(phi / (2 * math.pi)).astype(int)
+    full = _pulse(phi - jitter[rev])
+    half = full.copy()
+    half[T > 1.0] = 0.0
+    whole = shaft_angle(_record([np.zeros_like(T)], keyphasor=full))
+    partial = shaft_angle(_record([np.zeros_like(T)], keyphasor=half))
+    assert not any("cover only" in w for w in whole.warnings)
+    assert any("cover only" in w and "extrapolated" in w for w in partial.warnings)
+    assert partial.uncertainty_hz > 2.0 * whole.uncertainty_hz
+    assert partial.phase_error_rad > 1.5 * whole.phase_error_rad  # a quadratic extrapolated over 1 s
