@@ -17,8 +17,9 @@ sinusoid: 24 sigma^2 / (A^2 (2 pi)^2 N T^2)).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -374,7 +375,7 @@ def _resolve_harmonic_ambiguity(spectrum: _Spectrum, f: float, bounds: tuple[flo
     family = np.array([f * r for r in _RATIOS if r == 1.0 or bounds[0] <= f * r <= bounds[1]])
     threshold = _threshold(spectrum, config)
     powers = np.array([_order_power(spectrum, family, k, config.max_drift_fraction) for k in _ORDERS])
-    lines = [frozenset(int(round(k * g / spectrum.resolution_hz)) for k, p in zip(_ORDERS, powers[:, i])
+    lines = [frozenset(int(round(k * g / spectrum.resolution_hz)) for k, p in zip(_ORDERS, powers[:, i], strict=True)
                        if p > threshold) for i, g in enumerate(family)]
     lines = [_widened(s) for s in lines]
     complete = np.array([not any(lines[i] < lines[j] for j in range(family.size)) for i in range(family.size)])
@@ -539,7 +540,7 @@ class _Refiner:
         n_channels = self.data.shape[0]
         energy = 0.5 * self.tc.size * np.sum(coef[0::2] ** 2 + coef[1::2] ** 2, axis=1)  # (orders,)
         noise = 2.0 * n_channels
-        keep = [k for k, e in zip(self.orders, energy) if e > noise + 4.0 * math.sqrt(2.0 * noise)]
+        keep = [k for k, e in zip(self.orders, energy, strict=True) if e > noise + 4.0 * math.sqrt(2.0 * noise)]
         return tuple(keep) if keep else (self.orders[int(np.argmax(energy))],)
 
     def _crlb(self, f: float, drift: float, coef: np.ndarray) -> float:

@@ -317,7 +317,7 @@ def field_record(rig: RigConfig, layout: SensorLayout, *, rng: np.random.Generat
                                 f", perturbed rig, field sensors",))
     registered_angle = keyphasor_angle + float(rng.normal(0.0, realism.keyphasor_angle_error_rad))
     low, high = (edge * (1.0 + sign * float(rng.uniform(0.0, realism.speed_range_margin)))
-                 for edge, sign in zip(speed_range_hz, (-1.0, 1.0)))
+                 for edge, sign in zip(speed_range_hz, (-1.0, 1.0), strict=True))
     machine = {"keyphasor_angle_deg": math.degrees(-registered_angle if reverse else registered_angle),
                "rotation": "y_to_x" if reverse else "x_to_y",
                "speed_range_rpm": [low * 60.0, high * 60.0],
