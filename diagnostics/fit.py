@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from scipy.special import chdtrc
+from scipy.special import chdtrc, log_ndtr
 
 from diagnostics.bases import BASIS_ANGLE_ONLY, BASIS_ANGLE_WITH_OFFSET, BASIS_OFFSET, Bases
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
@@ -291,7 +291,6 @@ def _sigma(obs: Observations, prediction: np.ndarray, eps: _ModelError | float, 
 @dataclass(frozen=True)
 class _Solution:
     theta: np.ndarray
-    cov: np.ndarray
     nuisance: np.ndarray
     prediction: np.ndarray
     chi: float
@@ -299,7 +298,7 @@ class _Solution:
 
 def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles,
               bounds: np.ndarray) -> _Solution:
-    """The fit at fixed angles: parameters, their covariance, the nuisance coefficients and the prediction."""
+    """The fit at fixed angles: parameters, the nuisance coefficients and the prediction."""
     n = obs.y.size
     cols = _columns(obs, kinds, np.array([angles.psi]), np.array([angles.tau]))[0, 0] if kinds \
         else np.zeros((n, 0), dtype=complex)
@@ -307,7 +306,6 @@ def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angl
     gram = a.T @ a
     rhs = a.T @ weights.b
     theta = _solve_box(gram, rhs, bounds) if kinds else np.zeros(0)
-    cov = np.linalg.pinv(gram) if kinds else np.zeros((0, 0))
     full = np.concatenate([cols.real, cols.imag], axis=0) * weights.w[:, None] if kinds else np.zeros((2 * n, 0))
     b_full = _real(obs.y) * weights.w
     resid = b_full - full @ theta
@@ -316,35 +314,84 @@ def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angl
     real = fitted / weights.w
     prediction = real[:n] + 1j * real[n:]
     chi = float(np.sum((b_full - fitted) ** 2))
-    return _Solution(theta=theta, cov=cov, nuisance=nuisance, prediction=prediction, chi=chi)
+    return _Solution(theta=theta, nuisance=nuisance, prediction=prediction, chi=chi)
 
 
-def _laplace(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
-             phase_known: bool) -> tuple[np.ndarray, float, float]:
-    """Covariance of (misalignment parameters, psi[, tau]) from the Jacobian of the whitened fit (Gauss-Newton,
-    the nuisance projected out), with the uniform priors of the angles as a Gaussian of their width; and the
-    log evidence factor of the angles: log of sqrt(det(2 pi cov_angles | params)) over their prior volume."""
-    psi, tau = np.array([angles.psi]), np.array([angles.tau])
-    phase = np.exp(1j * obs.orders * angles.tau)
-    cols = _columns(obs, kinds, psi, tau)[0, 0]  # (n, m)
-    d_psi = np.stack([obs.directional[k].derivative(psi)[0] for k in kinds], axis=-1) * phase[:, None]
-    derived = [d_psi @ theta]
-    ranges = [math.pi]
-    if not phase_known:
-        derived.append((1j * obs.orders[:, None] * cols) @ theta)
-        ranges.append(2 * math.pi)
-    jac = np.concatenate([cols, np.stack(derived, axis=1)], axis=1)
-    a = _projected(weights, jac)
+def _log_box_factor(curvature: np.ndarray, estimate: np.ndarray, half_width: np.ndarray | float) -> float:
+    """Sum over independent directions of log (1 / 2h) int_{-h}^{h} exp(-g (t - c)^2 / 2) dt: the exact Occam
+    factor of a linear parameter (curvature g of the chi-square, unconstrained estimate c) under a uniform
+    prior on [-h, h], relative to the likelihood at c. Never above 0 (the posterior cannot be wider than the
+    prior) and 0 for a direction the data do not constrain (g = 0), where the Laplace form sqrt(2 pi / g) / 2h
+    would be unbounded."""
+    g = np.maximum(np.asarray(curvature, dtype=float), 0.0)
+    c = np.asarray(estimate, dtype=float)
+    h = np.broadcast_to(np.asarray(half_width, dtype=float), g.shape)
+    seen = g * h**2 > 1e-24
+    if not np.any(seen):
+        return 0.0
+    g, c, h = g[seen], c[seen], h[seen]
+    s = 1.0 / np.sqrt(g)
+    lo, hi = (-h - c) / s, (h - c) / s
+    flip = lo > 0  # both limits in the upper tail: use the mirrored (lower) tail, where log_ndtr is accurate
+    lo, hi = np.where(flip, -hi, lo), np.where(flip, -lo, hi)
+    log_hi, log_lo = log_ndtr(hi), log_ndtr(lo)
+    log_mass = log_hi + np.log(-np.expm1(np.minimum(log_lo - log_hi, -1e-300)))
+    return float(np.sum(0.5 * np.log(2 * math.pi) + np.log(s) - np.log(2 * h) + log_mass))
+
+
+@dataclass(frozen=True)
+class _Occam:
+    """The evidence's parameter factors of one condition at its best angles (logs, relative to the likelihood
+    at the unconstrained optimum of the linear parameters), and what the reported spreads need."""
+
+    params: float
+    """The misalignment parameters' factor (uniform priors on +-bounds)."""
+    angles: float
+    """The angles' factor (uniform on their ranges), on the profile likelihood of the angles."""
+    chi_drop: float
+    """chi-square at the box-constrained optimum less the unconstrained one (>= 0)."""
+    cov: np.ndarray
+    """Joint covariance of (params, psi[, tau]), the angles' priors as Gaussians of their width."""
+    direction_sigma: float
+
+
+def _occam(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
+           bounds: np.ndarray, phase_known: bool) -> _Occam:
+    """Occam factors of the misalignment parameters and the angles, from the Jacobian of the whitened fit
+    (Gauss-Newton, the nuisance projected out). The parameters are linear: their factor is the exact
+    integral of the Gaussian likelihood over the prior box, per eigen-direction of the Gram matrix in
+    prior-scaled units (exact for one parameter; for two, the box's projection on each eigen-direction is
+    taken as its side). The angles' factor is the same integral on the curvature of their profile likelihood
+    (the Schur complement of the information), centred at the optimum."""
     m = len(kinds)
+    a = _jacobian(obs, weights, kinds, angles, theta, phase_known)
     info = a.T @ a
+    ranges = np.array([math.pi] + ([] if phase_known else [2 * math.pi]))
+    gram, cross, angular = info[:m, :m], info[:m, m:], info[m:, m:]
+    rhs = a[:, :m].T @ weights.b
+    unconstrained = np.linalg.pinv(gram) @ rhs
+    step = theta - unconstrained
+    chi_drop = max(float(step @ gram @ step), 0.0)
+    scale = 2 * bounds  # parameters in units of their prior's width: the prior is the unit box
+    curvature, vectors = np.linalg.eigh(gram * np.outer(scale, scale))
+    params = _log_box_factor(curvature, vectors.T @ (unconstrained / scale), 0.5)
+    schur = angular - cross.T @ np.linalg.pinv(gram) @ cross
+    curvature_a, _ = np.linalg.eigh(schur * np.outer(ranges, ranges))
+    angles_factor = _log_box_factor(curvature_a, np.zeros_like(curvature_a), 0.5)
     prior = np.zeros(info.shape[0])
-    prior[m:] = [12.0 / r**2 for r in ranges]  # a uniform prior of width r has variance r^2 / 12
+    prior[m:] = 12.0 / ranges**2  # a uniform prior of width r has variance r^2 / 12
     cov = np.linalg.pinv(info + np.diag(prior))
-    # det of the joint covariance = det(params | angles) x det(marginal of the angles): the first is the linear
-    # fit's own (in the caller), the second is the angles' factor
-    _, logdet = np.linalg.slogdet(2 * math.pi * cov[m:, m:])
-    occam = 0.5 * logdet - sum(math.log(r) for r in ranges)
-    return cov, min(occam, 0.0), math.sqrt(max(cov[m, m], 0.0))
+    return _Occam(params=params, angles=angles_factor, chi_drop=chi_drop, cov=cov,
+                  direction_sigma=math.sqrt(max(cov[m, m], 0.0)))
+
+
+def _nuisance_occam(weights: _Weights, nuisance: np.ndarray, config: DiagnosticsConfig) -> float:
+    """Occam factor of the unbalance (a uniform prior on a disc of radius `max_unbalance_kg_m` per disc, taken
+    as a square of the same area on each identifiable real direction)."""
+    if not weights.nuisance_sv.size:
+        return 0.0
+    half_width = 0.5 * math.sqrt(math.pi) * config.max_unbalance_kg_m
+    return _log_box_factor(weights.nuisance_sv**2, nuisance / weights.nuisance_sv, half_width)
 
 
 def _jacobian(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
@@ -409,14 +456,11 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
     direction_sigma = math.inf
     cov = np.zeros((len(kinds), len(kinds)))
     if kinds:
-        cov, occam, direction_sigma = _laplace(obs, weights, kinds, angles, sol.theta, phase_known)
-        _, logdet = np.linalg.slogdet(sol.cov)
-        log_z += 0.5 * len(kinds) * math.log(2 * math.pi) + 0.5 * logdet - float(np.sum(np.log(2 * bounds)))
-        log_z += occam
+        occam = _occam(obs, weights, kinds, angles, sol.theta, bounds, phase_known)
+        cov, direction_sigma = occam.cov, occam.direction_sigma
+        log_z += 0.5 * occam.chi_drop + occam.params + occam.angles
+    log_z += _nuisance_occam(weights, sol.nuisance, config)
     r = weights.nuisance_sv.size
-    if r:
-        log_z += 0.5 * r * math.log(2 * math.pi) - float(np.sum(np.log(weights.nuisance_sv)))
-        log_z -= 0.5 * r * math.log(math.pi * config.max_unbalance_kg_m**2)
     turns = math.floor(angles.psi / math.pi)  # psi back into [0, pi): the response to psi + pi is the negative
     values = dict(zip(kinds, sol.theta * (-1.0) ** turns, strict=True))
     # the model error is systematic: it scales a magnitude as a whole, beside the statistical spread

@@ -139,3 +139,33 @@ def test_the_detection_limit_scales_with_the_noise(bases):
     noisy = fit_conditions(loud, bases, phase_known=True, config=_config())
     assert noisy.detection_offset_m == pytest.approx(3 * quiet.detection_offset_m, rel=0.05)
     assert quiet.detection_offset_at_fit_m <= quiet.detection_offset_m
+
+
+def _scaled(bases, *, unbalance=1.0, misalignment=1.0):
+    """The bases with the unbalance and the misalignment columns scaled: a layout that barely sees one."""
+    factor = np.array([unbalance if n.startswith("unbalance_") else misalignment for n in bases.names])
+    return Bases(speed_hz=bases.speed_hz, channels=bases.channels, orders=bases.orders, names=bases.names,
+                 values=bases.values * factor[:, None, None])
+
+
+@pytest.mark.parametrize(("unbalance", "misalignment"), [(1e-5, 1.0), (1.0, 1e-6), (1e-5, 1e-6)])
+def test_pure_noise_is_no_class_the_layout_barely_sees(bases, unbalance, misalignment):
+    """Pure noise against columns that a prior-sized parameter moves by a fraction of the noise: the evidence
+    (Occam factor at most the prior volume) cannot favour those classes; healthy keeps at least its share."""
+    weak = _scaled(bases, unbalance=unbalance, misalignment=misalignment)
+    for seed in range(4):
+        result = fit_conditions(_spectra(weak, rng=np.random.default_rng(seed)), weak, phase_known=True,
+                                config=_config())
+        others = {c: p for c, p in result.probabilities.items() if c != "healthy"}
+        assert max(others.values()) < 0.8, result.probabilities
+        assert result.probabilities["healthy"] >= 0.5 * max(others.values()), result.probabilities
+        assert all(math.isfinite(f.log_evidence) for f in result.fits.values())
+
+
+def test_a_parameter_the_layout_cannot_see_costs_nothing(bases):
+    """Columns of exactly zero (a singular Gram matrix): the Occam factor is 1, not 0 (log -inf)."""
+    blind = _scaled(bases, misalignment=0.0)
+    result = fit_conditions(_spectra(blind, unbalance=(2e-5, 1e-5)), blind, phase_known=True, config=_config())
+    z = {c: f.log_evidence for c, f in result.fits.items()}
+    assert all(math.isfinite(v) for v in z.values()), z
+    assert z["parallel_misalignment"] == pytest.approx(z["unbalance"], abs=1e-6)
