@@ -480,27 +480,58 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
 
 # --- fit quality and detection limits
 
+def _floors(obs: Observations, config: DiagnosticsConfig) -> np.ndarray:
+    """Per row, the absolute model-error floor of its kind (`floor_lateral_m`, `floor_torsional_rad`)."""
+    return np.where(obs.torsional, config.floor_torsional_rad, config.floor_lateral_m)
+
+
+def _measurement_noise(obs: Observations, config: DiagnosticsConfig) -> np.ndarray:
+    """Per row, the standard deviation (per real component) of what is random in an observation: the order's
+    noise and, for order 0, the gap's uncertainty; the observation's sigma less its model-error floor. A
+    noise-free channel keeps the ~100 dB resolution `observations` gives it."""
+    variance = obs.noise**2 - _floors(obs, config) ** 2
+    largest: dict[str, float] = {}
+    for (channel, order), y in zip(obs.rows, obs.y, strict=True):
+        if order > 0:
+            largest[channel] = max(largest.get(channel, 0.0), abs(complex(y)))
+    resolution = np.array([1e-5 * largest.get(channel, 0.0) + 1e-18 for channel, _ in obs.rows])
+    return np.sqrt(np.maximum(variance, resolution**2))
+
+
 def _quality(obs: Observations, fit: ConditionFit, phase_error: float, config: DiagnosticsConfig
              ) -> tuple[float, float, float]:
     """(explained fraction, strict explained fraction, p-value at the trusted model error) of a fit.
 
-    Both fractions are of the record's signal energy above noise. The strict one counts every residual; the
-    other forgives each line a mismatch up to `model_tolerance` of its prediction (a rig model of a real machine
-    gets a line's size right to about that), so that it measures what the model leaves unexplained, not how
-    well the rig is known: a line the model does not predict at all stays wholly unexplained.
+    Both fractions are of the record's signal energy above noise, whitened as the fit weighs it (noise and
+    floors). The energy pure noise would contribute is what the measurement noise gives at that weighting,
+    not one unit per component: the floors make a whitened noise component much smaller than one. The
+    strict fraction counts every residual; the other forgives each line a mismatch up to `model_tolerance`
+    of its prediction (a rig model of a real machine gets a line's size right to about that), so that it
+    measures what the model leaves unexplained, not how well the rig is known: a line the model does not
+    predict at all stays wholly unexplained.
+
+    The p-value tests the residual against the measurement noise, the keyphasor's timing and the trusted
+    model error once each line is forgiven its model-error floor (lines of that size are never evidence
+    against the model): under the model, that statistic is at most chi-square with the fit's degrees of
+    freedom, so the p-value is conservative.
     """
     comps = obs.components
-    signal = float(np.sum(np.abs(obs.y) ** 2 / obs.noise**2) - np.sum(comps))
+    measurement = _measurement_noise(obs, config)
+    noise_share = float(np.sum(comps * measurement**2 / obs.noise**2))  # E[sum |noise|^2 / sigma^2]
+    signal = float(np.sum(np.abs(obs.y) ** 2 / obs.noise**2)) - noise_share
     residual = obs.y - fit.prediction
     size = np.abs(residual)
     forgiven = np.maximum(size - config.model_tolerance * np.abs(fit.prediction), 0.0)
+    left_noise = noise_share * fit.dof / float(np.sum(comps))  # what the fit's residual keeps of the noise
 
     def fraction(r: np.ndarray) -> float:
-        unexplained = float(np.sum(r**2 / obs.noise**2) - fit.dof)
+        unexplained = float(np.sum(r**2 / obs.noise**2)) - left_noise
         return 1.0 if signal <= 25.0 else float(np.clip(1.0 - max(unexplained, 0.0) / signal, 0.0, 1.0))
 
-    trusted = _sigma(obs, fit.prediction, config.model_error, phase_error)
-    chi = float(np.sum(size**2 / trusted**2))
+    scale, timing = _variance_scale(obs, fit.prediction, phase_error)
+    trusted = measurement**2 + timing + config.model_error**2 * scale
+    beyond_floor = np.maximum(size - _floors(obs, config), 0.0)
+    chi = float(np.sum(beyond_floor**2 / trusted))
     return fraction(forgiven), fraction(size), float(chdtrc(fit.dof, chi))
 
 

@@ -169,3 +169,35 @@ def test_a_parameter_the_layout_cannot_see_costs_nothing(bases):
     z = {c: f.log_evidence for c, f in result.fits.items()}
     assert all(math.isfinite(v) for v in z.values()), z
     assert z["parallel_misalignment"] == pytest.approx(z["unbalance"], abs=1e-6)
+
+
+FLOOR = 50e-9  # the model-error floor of a lateral line in these tests (20 x the noise)
+
+
+def test_an_unexplained_line_above_the_floors_is_counted_against_the_fit(bases):
+    """A healthy record plus one stray lateral 5X of 10 floors: the only signal is a line no model makes, so the
+    fit explains about none of it. Counting each whitened residual as unit noise when the floors make noise
+    1/20 of a unit would subtract the record's whole row count and call it 'no signal' (explained 1.0)."""
+    from diagnostics.config import DiagnosticsConfig
+
+    config = DiagnosticsConfig(floor_lateral_m=FLOOR, floor_torsional_rad=FLOOR, gap_uncertainty_m=1e-9)
+    spectra = _spectra(bases, rng=np.random.default_rng(3))
+    spectra[0].coefficients[5] += 10 * FLOOR
+    result = fit_conditions(spectra, bases, phase_known=True, config=config)
+    assert result.explained_fraction_strict < 0.2
+    assert result.explained_fraction < 0.2
+
+
+@pytest.mark.parametrize(("stray_floors", "fits"), [(0.5, True), (3.0, False)])
+def test_the_p_value_forgives_the_floor_and_no_more(bases, stray_floors, fits):
+    """A stray line inside the model-error floor is no evidence against the model (p not small); one of 3 floors
+    is 2 floors = 40 noise sigma beyond it (p tiny). Whitening by the floor-inflated sigma would give a
+    chi-square of about 9 over some hundred degrees of freedom: p = 1 for both."""
+    from diagnostics.config import DiagnosticsConfig
+
+    config = DiagnosticsConfig(floor_lateral_m=FLOOR, floor_torsional_rad=FLOOR, gap_uncertainty_m=1e-9)
+    spectra = _spectra(bases, unbalance=(2e-3, 1e-3), rng=np.random.default_rng(4))
+    spectra[0].coefficients[5] += stray_floors * FLOOR
+    result = fit_conditions(spectra, bases, phase_known=True, config=config)
+    assert result.best == "unbalance"
+    assert (result.p_value > 0.01) if fits else (result.p_value < 1e-6)
