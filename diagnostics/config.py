@@ -56,6 +56,11 @@ class DiagnosticsConfig:
     max_model_error: float = 1.0
     """Largest relative model error the fit may infer from a record (a rig model of a real machine is
     often 10-50 % off in amplitude near resonances): beyond it the model explains nothing."""
+    rig_scale_uncertainty: float = 0.15
+    """Relative 1-sigma uncertainty of a signature's magnitude from the rig's constants (bearing, coupling and
+    damper coefficients of a real machine are known to 20-30 %). A stiffer or softer rig rescales a signature
+    as a whole, which the fit absorbs into the estimate and leaves no residual, so no inferred model error
+    can show it: it enters the offset and angle intervals in quadrature, stated, not inferred."""
     floor_lateral_m: float = 0.05e-6
     """Absolute model-error floor of a lateral line: probe runout after slow-roll compensation, bearing
     nonlinearity and gravity give unmodelled lateral lines of this size on any real machine."""

@@ -19,7 +19,8 @@ Model error: each observation's variance is its noise and floors (`observations`
 |prediction|^2, with dphi the keyphasor's timing error and eps the relative model error, inferred per
 condition by maximum likelihood between `model_error` (what the model is trusted to) and `max_model_error`.
 So a rig that is 30 % off still fits, with intervals that say so, while a line the model does not predict
-at all is never excused by it.
+at all is never excused by it. A rig off by a common scale leaves no residual at all; its stated
+uncertainty (`rig_scale_uncertainty`) is added to the offset and angle spreads in quadrature.
 
 The models are compared by their evidence (Laplace approximation with uniform priors up to the configured
 bounds, the two angles included), which gives calibrated probabilities and penalises a parameter the data
@@ -463,8 +464,10 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
     r = weights.nuisance_sv.size
     turns = math.floor(angles.psi / math.pi)  # psi back into [0, pi): the response to psi + pi is the negative
     values = dict(zip(kinds, sol.theta * (-1.0) ** turns, strict=True))
-    # the model error is systematic: it scales a magnitude as a whole, beside the statistical spread
-    spreads = {k: math.hypot(math.sqrt(max(cov[i, i], 0.0)), eps.largest * abs(values[k]))
+    # the model error and the rig's scale are systematic: they scale a magnitude as a whole, beside the
+    # statistical spread
+    systematic = math.hypot(eps.largest, config.rig_scale_uncertainty)
+    spreads = {k: math.hypot(math.sqrt(max(cov[i, i], 0.0)), systematic * abs(values[k]))
                for i, k in enumerate(kinds)}
     angle_kind = BASIS_ANGLE_ONLY if BASIS_ANGLE_ONLY in kinds else BASIS_ANGLE_WITH_OFFSET
     n_params = len(kinds) + r + (1 if kinds else 0) + (0 if phase_known or not kinds else 1)

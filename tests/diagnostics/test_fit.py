@@ -83,7 +83,8 @@ def _spectra(bases, *, offset=0.0, angle=0.0, psi=0.0, tau=0.0, unbalance=(0.0, 
 def _config():
     from diagnostics.config import DiagnosticsConfig
 
-    return DiagnosticsConfig(floor_lateral_m=0.0, floor_torsional_rad=0.0, gap_uncertainty_m=1e-9)
+    return DiagnosticsConfig(floor_lateral_m=0.0, floor_torsional_rad=0.0, gap_uncertainty_m=1e-9,
+                             rig_scale_uncertainty=0.0)  # the bases are the truth here: the pulls test the statistics
 
 
 @pytest.mark.parametrize("phase_known", [True, False])
@@ -201,3 +202,16 @@ def test_the_p_value_forgives_the_floor_and_no_more(bases, stray_floors, fits):
     result = fit_conditions(spectra, bases, phase_known=True, config=config)
     assert result.best == "unbalance"
     assert (result.p_value > 0.01) if fits else (result.p_value < 1e-6)
+
+
+def test_the_rig_scale_uncertainty_widens_the_spreads_in_quadrature(bases):
+    from diagnostics.config import DiagnosticsConfig
+
+    spectra = _spectra(bases, offset=2e-6, angle=3e-6, psi=1.0, unbalance=(1e-5, 0.0))
+    exact = fit_conditions(spectra, bases, phase_known=True, config=_config()).fits["combined_misalignment"]
+    config = DiagnosticsConfig(**{**_config().__dict__, "rig_scale_uncertainty": 0.2})
+    scaled = fit_conditions(spectra, bases, phase_known=True, config=config).fits["combined_misalignment"]
+    systematic = math.hypot(exact.model_error, 0.2) ** 2 - exact.model_error**2
+    assert scaled.offset_sigma_m**2 == pytest.approx(exact.offset_sigma_m**2 + systematic * exact.offset_m**2, rel=1e-6)
+    assert scaled.angle_sigma_rad**2 == pytest.approx(exact.angle_sigma_rad**2 + systematic * exact.angle_rad**2,
+                                                      rel=1e-6)

@@ -314,3 +314,22 @@ def test_a_demoted_verdict_carries_the_probability_it_takes_over(paper_rig, base
     assert d.probabilities["combined_misalignment"] == 0.0
     assert sum(d.probabilities.values()) == pytest.approx(1.0)
     assert d.confidence == pytest.approx(d.probabilities["angular_misalignment"]) and d.confidence > 0.9
+
+
+@pytest.mark.parametrize("layout", ["full", "lateral"])
+def test_intervals_cover_the_truth_on_perturbed_rigs(paper_rig, bases, layout):
+    """Ten rigs whose bearing, coupling and drive constants are each off by up to 15 %: a damper 12 % stiffer
+    scales the angle's centreline shift as a whole and leaves no residual (the inferred model error stays at its
+    1 % floor), so only a stated rig magnitude uncertainty lets the 95 % intervals cover the truth."""
+    from simulator.field import perturbed_rig
+
+    op = _op(offset_m=0.2e-3, angle_rad=4.4e-3, unbalance=0.5e-3)
+    covered = {"offset": 0, "angle": 0}
+    for k in range(10):
+        other, _ = perturbed_rig(paper_rig, np.random.default_rng(100 + k), spread=0.15, drive_spread=1.15)
+        record = _record(other, op, layout=layout, seed=k)
+        d = diagnose(record, bases, machine=_referenced(record))
+        assert d.method == "model" and d.condition in ("angular_misalignment", "combined_misalignment")
+        covered["offset"] += d.offset_m.low <= 0.2e-3 <= d.offset_m.high
+        covered["angle"] += d.angle_rad.low <= 4.4e-3 <= d.angle_rad.high
+    assert covered["angle"] >= 9 and covered["offset"] >= 9, covered
