@@ -314,10 +314,8 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
     _fold_unobservable(probabilities, fit, config, warnings)
     condition = max(CONDITIONS, key=probabilities.__getitem__)
     gated, demoted = _gate(condition, fit, probabilities)
-    if demoted:
+    if demoted:  # the fallback keeps its own probability: the suspected class's mass stays where it is
         warnings.append(demoted)
-        probabilities[gated] += probabilities[condition]  # the undetectable class's mass is the fallback's
-        probabilities[condition] = 0.0
         condition = gated
     confidence = probabilities[condition]
     model_misaligned = condition in MISALIGNED
@@ -384,7 +382,8 @@ def _direction(fit: ConditionFit, condition: str, machine: MachineContext) -> tu
 
 
 def _gate(condition: str, fit: FitResult, probabilities: dict[str, float]) -> tuple[str, str]:
-    """Report a misalignment component only above its detection limit; else fall back to a simpler class."""
+    """Report a misalignment component only above its detection limit; else fall back to the likeliest simpler
+    class, which keeps its own probability (the warning says what is suspected and how likely it is)."""
     chosen = fit.fits.get(condition)
     if chosen is None or condition not in MISALIGNED:
         return condition, ""
@@ -402,8 +401,10 @@ def _gate(condition: str, fit: FitResult, probabilities: dict[str, float]) -> tu
     fallback = max(allowed, key=probabilities.__getitem__)
     parts = [name for name, ok, need in (("offset", offset_ok, needs[0]), ("angle", angle_ok, needs[1]))
              if need and not ok]
-    return fallback, (f"the best fit ({condition}) needs a {' and an '.join(parts)} below this record's detection "
-                      f"limit: not detectable, reported as {fallback}")
+    return fallback, (f"{condition} suspected, below the detection limit: the best fit (probability "
+                      f"{probabilities[condition]:.2f}) needs {' and '.join(f'an {p}' for p in parts)} below this "
+                      f"record's detection limit; reported as {fallback} with its own probability "
+                      f"({probabilities[fallback]:.2f})")
 
 
 def _text(value: float, scale: float, unit: str) -> str:

@@ -308,7 +308,7 @@ def test_a_demoted_verdict_carries_the_probability_it_takes_over(paper_rig, base
     """Below the detection limit the class falls back, and its confidence is the mass it inherits."""
     record = _record(paper_rig, _op(offset_m=0.3e-3, angle_rad=3e-3, unbalance=1e-3), layout="lateral")
     d = diagnose(record, bases, machine=_referenced(record))
-    assert any("the best fit (combined_misalignment) needs a offset below" in w or
+    assert any("combined_misalignment suspected, below the detection limit" in w or
                "cannot see an offset" in w and "counted with the simpler class" in w for w in d.warnings)
     assert d.condition == "angular_misalignment"
     assert d.probabilities["combined_misalignment"] == 0.0
@@ -333,3 +333,21 @@ def test_intervals_cover_the_truth_on_perturbed_rigs(paper_rig, bases, layout):
         covered["offset"] += d.offset_m.low <= 0.2e-3 <= d.offset_m.high
         covered["angle"] += d.angle_rad.low <= 4.4e-3 <= d.angle_rad.high
     assert covered["angle"] >= 9 and covered["offset"] >= 9, covered
+
+
+def test_a_class_below_its_detection_limit_is_suspected_not_handed_over(paper_rig, bases):
+    """An angle of 0.05 mrad, about the detection limit: where the evidence favours the angle but its estimate
+    is below the limit, the verdict falls back to the simpler class with that class's own probability (the
+    angle's mass is not the fallback's), and a warning says the angle is suspected."""
+    demoted = 0
+    for seed in range(10):
+        record = _record(paper_rig, _op(angle_rad=0.05e-3, unbalance=1e-3), seed=seed)
+        d = diagnose(record, bases, machine=_referenced(record))
+        if not any("angular_misalignment suspected, below the detection limit" in w for w in d.warnings):
+            continue
+        demoted += 1
+        assert d.condition in ("healthy", "unbalance") and d.method == "model"
+        assert d.probabilities == pytest.approx({**d.fit.probabilities, "unknown": 0.0})
+        assert d.confidence == pytest.approx(d.fit.probabilities[d.condition])
+        assert d.probabilities["angular_misalignment"] > d.confidence
+    assert demoted >= 1
