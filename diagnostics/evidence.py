@@ -6,12 +6,16 @@ Each `EvidenceItem` is one observation from the order spectra and what it sugges
 - ``lateral_2x_1x``: the lateral 2X against 1X at each probe; near a coupling, a significant 2X of at least
   half the 1X is the classic misalignment rule (ISO 13373-3 and common practice: parallel misalignment);
 - ``centreline_shift``: the static reading against the probe's reference gap (only where one is given: an
-  unreferenced gap says nothing); a significant shift near the coupling suggests misalignment (in the
-  paper's model the angle loads the coupling's angular damper and shifts the centreline);
-- ``torsional_odd_orders``: odd torsional orders (1, 3, 5X) significant and at least twice the even ones,
-  the square-wave gear-mesh torque of the paper's model (a parallel offset);
-- ``phase_across_coupling``: the phase difference of the dominant order between probes either side of the
-  coupling (near 180 deg suggests angular misalignment; informative only with a misalignment indicator);
+  unreferenced gap says nothing); a significant shift near the coupling suggests misalignment. This is a
+  signature of the paper's model (the angle loads the coupling's angular damper and shifts the
+  centreline), not an established field rule: a real centreline also moves with load, oil film and heat;
+- ``torsional_odd_orders``: odd torsional orders (1, 3, 5X) significant and at least twice the even ones.
+  This too is the paper's model's signature (the square-wave gear-mesh torque of a parallel offset), not
+  common practice; few machines have torsional sensors to check it against;
+- ``phase_across_coupling``: the phase difference of the radial 1X or 2X (whichever is stronger) between
+  probes either side of the coupling. Common practice: radial phase about 180 deg across the coupling is
+  parallel (offset) misalignment, axial phase 180 deg is angular; records here have no axial probes, so
+  this rule speaks for an offset only (and only beside a misalignment indicator);
 - ``dominant_1x``: the share of the dynamic line energy carried by 1X (a steady, dominant 1X is unbalance).
 
 A line counts when its amplitude exceeds `rule_significance` times its noise (RMS) and the model-error floor
@@ -154,7 +158,9 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
 
 def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: Sequence[int],
                            config: DiagnosticsConfig) -> list[EvidenceItem]:
-    """Phase difference of the dominant significant order between sensors either side of the coupling."""
+    """Phase difference between sensors either side of the coupling: of the stronger of the radial 1X and 2X
+    (both sides significant) for lateral probes, of the dominant significant order for torsional sensors
+    (reported, never an indicator)."""
     if len(coupling_stations) < 2:
         return []
     left, right = min(coupling_stations), max(coupling_stations)
@@ -167,7 +173,8 @@ def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: 
             continue
         sa = max(a, key=lambda s: s.station)
         sb = min(b, key=lambda s: s.station)
-        orders = [k for k in range(1, len(sa.orders)) if significant(sa, k, config) and significant(sb, k, config)]
+        candidates = range(1, len(sa.orders)) if kind == "torsional" else (1, 2)
+        orders = [k for k in candidates if significant(sa, k, config) and significant(sb, k, config)]
         if not orders:
             continue
         k = max(orders, key=lambda k: sa.amplitude[k] + sb.amplitude[k])
@@ -176,6 +183,6 @@ def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: 
         items.append(EvidenceItem(
             "phase_across_coupling", f"{sa.channel}/{sb.channel}", math.degrees(diff), None, "deg",
             "neutral", f"{k}X phase of {sb.channel} minus {sa.channel}"
-            + (": opposed across the coupling (angular misalignment, with a misalignment indicator)" if opposed
-               else "")))
+            + (": opposed across the coupling (radial: parallel misalignment, with a misalignment indicator)"
+               if opposed else "")))
     return items

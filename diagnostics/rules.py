@@ -5,9 +5,11 @@ the features by the rules a vibration analyst applies (ISO 13373-3 and common pr
 `diagnostics.evidence`):
 
 - misalignment, when a misalignment indicator fires: a lateral 2X of at least half the 1X near a coupling
-  or dominant torsional odd orders (both pointing at a parallel offset), a centreline shift against the
-  reference gap near the coupling (an angle), or a 2X/1X indicator with the phase opposed across the
-  coupling (an angle as well); indicators of both kinds make it combined;
+  (common practice), or with it the radial 1X/2X phase opposed across the coupling (common practice: a
+  parallel offset; axial phase opposed would be an angle, but records here have no axial probes), or
+  dominant torsional odd orders (the paper's model's signature of an offset), or a centreline shift against
+  the reference gap near the coupling (the paper's model's signature of an angle); indicators of both
+  kinds make it combined;
 - unbalance, when a steady 1X carries most of the significant line energy of the lateral probes;
 - healthy, when no line stands above the noise;
 - unknown otherwise: the record has significant content none of these rules covers.
@@ -35,7 +37,9 @@ from diagnostics.orders import OrderSpectrum
 __all__ = ["RuleVerdict", "model_free_verdict", "unexplained_indicators"]
 
 PARALLEL_RULES = ("lateral_2x_1x", "torsional_odd_orders")
+"""Indicators of an offset: the classic lateral 2X/1X, and the paper's model's torsional odd orders."""
 ANGULAR_RULES = ("centreline_shift",)
+"""Indicators of an angle: the paper's model's centreline shift (its angular damper loaded by the angle)."""
 
 
 @dataclass(frozen=True)
@@ -55,8 +59,8 @@ def model_free_verdict(spectra: Sequence[OrderSpectrum], evidence: Sequence[Evid
     parallel = sorted(fired & set(PARALLEL_RULES))
     angular = sorted(fired & set(ANGULAR_RULES))
     opposed = any(e.rule == "phase_across_coupling" and "opposed" in e.note for e in evidence)
-    if "lateral_2x_1x" in fired and opposed:
-        angular.append("phase_across_coupling")
+    if "lateral_2x_1x" in fired and opposed:  # radial phase opposed across the coupling: an offset
+        parallel.append("phase_across_coupling")
     indicators = parallel + angular
     if indicators:
         condition = ("combined_misalignment" if parallel and angular else

@@ -87,3 +87,27 @@ def test_an_indicator_the_model_leaves_mostly_unexplained_is_found():
     assert len(left) == 1 and "lateral 2X at st3_x" in left[0]
     no_torsion = np.array([2e-6, 1.5e-6, 0.0, 0.0], dtype=complex)
     assert any("torsional odd orders" in item for item in unexplained_indicators(spectra, rows, no_torsion, COUPLING))
+
+
+def test_radial_phase_opposed_across_the_coupling_is_a_parallel_offset():
+    """Common practice: radial 1X/2X phase about 180 deg across the coupling is parallel (offset) misalignment
+    (axial phase opposed would be angular; these records have no axial probes)."""
+    spectra = [_spectrum("st4_x", "lateral_x", 4, {1: 2e-6, 2: 1.2e-6}),
+               _spectrum("st5_x", "lateral_x", 5, {1: -2e-6, 2: -1.2e-6})]
+    verdict, evidence = _verdict(spectra)
+    phase = next(e for e in evidence if e.rule == "phase_across_coupling")
+    assert abs(abs(phase.observed) - 180.0) < 1.0 and "parallel" in phase.note and "angular" not in phase.note
+    assert verdict.condition == "parallel_misalignment"
+    assert set(verdict.fired) == {"lateral_2x_1x", "phase_across_coupling"}
+    assert verdict.confidence == pytest.approx(0.75)  # two agreeing indicators
+    in_phase, _ = _verdict([spectra[0], _spectrum("st5_x", "lateral_x", 5, {1: 2e-6, 2: 1.2e-6})])
+    assert in_phase.fired == ("lateral_2x_1x",) and in_phase.confidence == pytest.approx(0.6)
+
+
+def test_the_phase_rule_reads_the_radial_1x_or_2x_only():
+    """A strong 3X opposed across the coupling is not the phase rule's (it reads 1X and 2X)."""
+    spectra = [_spectrum("st4_x", "lateral_x", 4, {1: 2e-6, 2: 1.2e-6, 3: 9e-6}),
+               _spectrum("st5_x", "lateral_x", 5, {1: 2e-6, 2: 1.2e-6, 3: -9e-6})]
+    _, evidence = _verdict(spectra)
+    phase = next(e for e in evidence if e.rule == "phase_across_coupling")
+    assert phase.note.startswith("1X") and abs(phase.observed) < 1.0
