@@ -335,28 +335,25 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
 
 def _fold_unobservable(probabilities: dict[str, float], fit: FitResult, config: DiagnosticsConfig,
                        warnings: list[str]) -> None:
-    """Count a class whose component this layout cannot see at any plausible size (a detection limit beyond the
-    prior's bound) with the simpler class: the record says nothing for or against it."""
+    """A class whose component this layout cannot see at any plausible size (a detection limit beyond the
+    prior's bound) is not reported: the record says nothing for or against it. Its probability is counted
+    as unknown, not given to the simpler class, whose confidence would otherwise claim the absence of what
+    the layout cannot see."""
     blind = {"offset": fit.detection_offset_m > config.max_offset_m,
              "angle": fit.detection_angle_rad > config.max_angle_rad}
     if not any(blind.values()):
         return
-    simple = max(("healthy", "unbalance"), key=probabilities.__getitem__)
-    fold = {"parallel_misalignment": simple if blind["offset"] else None,
-            "angular_misalignment": simple if blind["angle"] else None,
-            "combined_misalignment": (simple if blind["offset"] and blind["angle"] else
-                                      "angular_misalignment" if blind["offset"] else
-                                      "parallel_misalignment" if blind["angle"] else None)}
-    for condition in ("combined_misalignment", "parallel_misalignment", "angular_misalignment"):
-        target = fold[condition]
-        if target is not None:
-            probabilities[target] += probabilities[condition]
+    unseen = {"parallel_misalignment": blind["offset"], "angular_misalignment": blind["angle"],
+              "combined_misalignment": blind["offset"] or blind["angle"]}
+    for condition, hidden in unseen.items():
+        if hidden:
+            probabilities["unknown"] += probabilities[condition]
             probabilities[condition] = 0.0
     parts = [f"an {name} (detection limit {_text(limit, 1e3, unit)})" for name, limit, unit, on in (
         ("offset", fit.detection_offset_m, "mm", blind["offset"]), ("angle", fit.detection_angle_rad, "mrad",
                                                                     blind["angle"])) if on]
     warnings.append(f"this layout cannot see {' or '.join(parts)} at any plausible size: the classes that need one "
-                    "are counted with the simpler class")
+                    "are not reported and their probability is counted as unknown")
 
 
 def _rules_verdict(rules: RuleVerdict, model_reason: str, warnings: list[str]) -> Verdict:

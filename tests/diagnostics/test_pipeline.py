@@ -304,16 +304,20 @@ def test_a_noise_free_record_keeps_finite_weights(paper_rig, bases):
     assert d.offset_m.estimate == pytest.approx(0.3e-3, rel=0.02)
 
 
-def test_a_demoted_verdict_carries_the_probability_it_takes_over(paper_rig, bases):
-    """Below the detection limit the class falls back, and its confidence is the mass it inherits."""
+def test_a_class_the_layout_cannot_see_lends_its_simpler_class_no_confidence(paper_rig, bases):
+    """A lateral layout cannot see an offset at any plausible size: combined misalignment is reported as the
+    angle it shows, with the angle class's own probability; the combined class's probability (the record cannot
+    tell it from the angle alone) is counted as unknown, not as confidence in 'no offset'."""
     record = _record(paper_rig, _op(offset_m=0.3e-3, angle_rad=3e-3, unbalance=1e-3), layout="lateral")
     d = diagnose(record, bases, machine=_referenced(record))
-    assert any("combined_misalignment suspected, below the detection limit" in w or
-               "cannot see an offset" in w and "counted with the simpler class" in w for w in d.warnings)
+    assert any("cannot see an offset" in w and "counted as unknown" in w for w in d.warnings)
     assert d.condition == "angular_misalignment"
+    raw = d.fit.probabilities
     assert d.probabilities["combined_misalignment"] == 0.0
+    assert d.probabilities["unknown"] == pytest.approx(raw["combined_misalignment"] + raw["parallel_misalignment"])
     assert sum(d.probabilities.values()) == pytest.approx(1.0)
-    assert d.confidence == pytest.approx(d.probabilities["angular_misalignment"]) and d.confidence > 0.9
+    assert d.confidence == pytest.approx(raw["angular_misalignment"])
+    assert 0.2 < d.confidence < 0.9  # the record shows an angle; whether there is an offset too it cannot say
 
 
 @pytest.mark.parametrize("layout", ["full", "lateral"])
