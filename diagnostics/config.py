@@ -85,6 +85,10 @@ class DiagnosticsConfig:
     max_angle_rad: float = 20e-3
     max_unbalance_kg_m: float = 10e-3
     """Bounds of the uniform priors used for the model evidence."""
+    direction_ambiguity_chi2: float = 9.0
+    """Without a keyphasor, the misalignment's direction and its opposite (start phase + pi) differ only in the
+    even orders and the static shift; when the mirrored mode fits within this chi-square (3 sigma) of the best,
+    only the axis (modulo pi) is reported, with a warning."""
     start_phase_steps: int = 36
     """Grid of the unknown start phase when there is no keyphasor (refined afterwards)."""
     direction_steps: int = 12

@@ -81,6 +81,11 @@ class ConditionFit:
     """The same for the static part (order 0)."""
     sigma: np.ndarray
     """Final standard deviation per row (per real component)."""
+    mirror_delta_chi2: float = math.inf
+    """Without a keyphasor, chi-square of the mirrored mode (direction + pi with the start phase + pi, which
+    leaves every odd order as it is and negates the even ones and the static shift) less the best fit's:
+    small when the record cannot tell the misalignment's direction from its opposite. inf with a keyphasor
+    or for a condition without misalignment."""
 
 
 @dataclass(frozen=True)
@@ -452,6 +457,11 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
         angles = _search(obs, weights, kinds, bounds, phase_known, config, angles)
         angles = _gauss_newton(obs, weights, kinds, angles, bounds, phase_known)
     sol = _solve_at(obs, weights, kinds, angles, bounds)
+    mirror_delta = math.inf
+    if kinds and not phase_known:
+        mirror = _gauss_newton(obs, weights, kinds, _Angles(angles.psi, angles.tau + math.pi), bounds, phase_known)
+        mirror_chi = float(_profile(obs, weights, kinds, np.array([mirror.psi]), np.array([mirror.tau]), bounds)[0][0, 0])
+        mirror_delta = max(mirror_chi - sol.chi, 0.0)
     comps = obs.components
     log_z = -0.5 * sol.chi - float(np.sum(comps * np.log(sigma)))
     direction_sigma = math.inf
@@ -478,7 +488,7 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
         angle_sigma_rad=spreads.get(angle_kind, 0.0), direction_rad=angles.psi - turns * math.pi,
         direction_sigma_rad=direction_sigma, chi2=sol.chi, dof=dof, log_evidence=log_z,
         start_phase_rad=angles.tau, prediction=sol.prediction, model_error=eps.dynamic,
-        model_error_static=eps.static, sigma=sigma)
+        model_error_static=eps.static, sigma=sigma, mirror_delta_chi2=mirror_delta)
 
 
 # --- fit quality and detection limits

@@ -91,6 +91,9 @@ class Diagnosis:
     warnings: tuple[str, ...]
     library: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
+    direction_modulo_rad: float = 2 * math.pi
+    """The direction is known modulo this: 2 pi, or pi (only the axis) when a record without a keyphasor
+    cannot tell the direction from its opposite."""
 
     def to_dict(self) -> dict[str, Any]:
         """The ``couplingdx.diagnosis/1`` document."""
@@ -123,7 +126,8 @@ class Diagnosis:
             "offset_m": self.offset_m.to_dict(),
             "angle_rad": self.angle_rad.to_dict(),
             "direction_rad": None if self.direction_rad is None else
-            {"estimate": self.direction_rad, "sigma": _finite(self.direction_sigma_rad or math.inf)},
+            {"estimate": self.direction_rad, "sigma": _finite(self.direction_sigma_rad or math.inf),
+             "modulo_rad": self.direction_modulo_rad},
             "detection_limit": {"offset_m": _finite(self.detection_offset_m),
                                 "angle_rad": _finite(self.detection_angle_rad)},
             "severity": {"zone": self.severity.zone, "channel": self.severity.channel,
@@ -248,6 +252,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
     condition, confidence, probabilities, method, reason, chosen = verdict
     offset = angle_est = NO_INTERVAL
     direction = direction_sigma = None
+    modulo = 2 * math.pi
     detect_a = fit.detection_offset_m if fit is not None else math.inf
     detect_phi = fit.detection_angle_rad if fit is not None else math.inf
     if method == "model" and chosen is not None and fit is not None:
@@ -256,7 +261,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         angle_est = _interval(abs(chosen.angle_rad), chosen.angle_sigma_rad,
                               condition in ("angular_misalignment", "combined_misalignment"), detect_phi)
         if condition in MISALIGNED:
-            direction, direction_sigma = _direction(chosen, condition, machine)
+            direction, direction_sigma, modulo = _direction(chosen, condition, machine, config, warnings)
         if condition in ("healthy", "unbalance"):
             warnings.append(f"no misalignment detected: this record would reveal an offset above "
                             f"{_text(detect_a, 1e3, 'mm')} or an angle above {_text(detect_phi, 1e3, 'mrad')} "
@@ -269,6 +274,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         direction_rad=direction, direction_sigma_rad=direction_sigma, detection_offset_m=detect_a,
         detection_angle_rad=detect_phi, severity=severity, evidence=tuple(evidence), spectra=spectra, fit=fit,
         warnings=tuple(warnings), library=library or {}, wall_s=time.perf_counter() - started,
+        direction_modulo_rad=modulo,
     )
 
 
@@ -369,13 +375,27 @@ def _rules_verdict(rules: RuleVerdict, model_reason: str, warnings: list[str]) -
     return rules.condition, rules.confidence, probabilities, "model-free", f"{model_reason}; {rules.reason}", None
 
 
-def _direction(fit: ConditionFit, condition: str, machine: MachineContext) -> tuple[float, float]:
-    """Direction of the misalignment (fixed frame, from vertical towards horizontal) in [0, 2 pi)."""
+def _direction(fit: ConditionFit, condition: str, machine: MachineContext, config: DiagnosticsConfig,
+               warnings: list[str]) -> tuple[float, float, float]:
+    """Direction of the misalignment (fixed frame, from vertical towards horizontal) in [0, 2 pi), its sigma and
+    the modulo it is known to: pi (the axis, in [0, pi)) when the mirrored mode of a record without a
+    keyphasor fits within `direction_ambiguity_chi2`. The angle's sign relative to the offset is the same in
+    both modes, so it is kept either way."""
     lead = fit.offset_m if condition != "angular_misalignment" else fit.angle_rad
     psi = fit.direction_rad + (math.pi if lead < 0 else 0.0)
     if machine.mirrored:
         psi = -psi
-    return psi % (2 * math.pi), fit.direction_sigma_rad
+    if fit.mirror_delta_chi2 >= config.direction_ambiguity_chi2:
+        return psi % (2 * math.pi), fit.direction_sigma_rad, 2 * math.pi
+    relative = ""
+    if condition == "combined_misalignment" and fit.offset_m and fit.angle_rad:
+        relative = ("; the angle's sign relative to the offset is known: "
+                    + ("the same" if (fit.offset_m > 0) == (fit.angle_rad > 0) else "opposite"))
+    warnings.append(f"no keyphasor: the misalignment's direction cannot be told from its opposite (the mirrored "
+                    f"mode, direction and start phase + 180 deg, fits within chi2 {fit.mirror_delta_chi2:.2g} < "
+                    f"{config.direction_ambiguity_chi2:g}); only its axis, {math.degrees(psi % math.pi):.0f} deg "
+                    f"modulo 180 deg, is reported{relative}")
+    return psi % math.pi, fit.direction_sigma_rad, math.pi
 
 
 def _gate(condition: str, fit: FitResult, probabilities: dict[str, float]) -> tuple[str, str]:

@@ -355,3 +355,36 @@ def test_a_class_below_its_detection_limit_is_suspected_not_handed_over(paper_ri
         assert d.confidence == pytest.approx(d.fit.probabilities[d.condition])
         assert d.probabilities["angular_misalignment"] > d.confidence
     assert demoted >= 1
+
+
+def _tacholess(rig, op, seed, probes=True):
+    layout = SensorLayout(probes=SensorLayout.full(rig).probes if probes else (), torsional=(2, 4, 5, 7),
+                          keyphasor=False)
+    return synthesize_record(rig, op, layout, sample_rate_hz=4000.0, duration_s=1.5, noise=NOISE,
+                             rng=np.random.default_rng(seed), known_speed=True, start_phase_rad=1.0 * seed)[0]
+
+
+def test_without_keyphasor_an_offset_s_direction_is_known_modulo_pi(paper_rig, bases):
+    """An offset's signature without a keyphasor: turning the direction by 180 deg and the start phase by 180 deg
+    leaves its odd orders as they are, and the record has too little else to tell them apart: only the axis is
+    reported, modulo 180 deg, with a warning."""
+    orientation = math.radians(30)
+    for seed in range(3):
+        d = diagnose(_tacholess(paper_rig, _op(offset_m=0.2e-3, unbalance=1e-3, orientation_rad=orientation), seed),
+                     bases, coupling_stations=COUPLING)
+        assert d.condition == "parallel_misalignment"
+        assert d.fit.fits[d.condition].mirror_delta_chi2 < 9.0
+        assert d.direction_modulo_rad == pytest.approx(math.pi) and 0.0 <= d.direction_rad < math.pi
+        assert d.to_dict()["direction_rad"]["modulo_rad"] == pytest.approx(math.pi)
+        assert any("cannot be told from its opposite" in w for w in d.warnings)
+
+
+def test_referenced_gaps_tell_an_angle_s_direction_from_its_opposite(paper_rig, bases):
+    """The static shift against reference gaps flips with the direction and not with the start phase: the
+    mirrored mode is thousands of chi-square away and the full direction comes back."""
+    orientation = math.radians(30)
+    record = _tacholess(paper_rig, _op(angle_rad=4.4e-3, unbalance=1e-3, orientation_rad=orientation), 1)
+    d = diagnose(record, bases, machine=_referenced(record))
+    assert d.condition == "angular_misalignment" and d.direction_modulo_rad == pytest.approx(2 * math.pi)
+    assert abs(math.remainder(d.direction_rad - orientation, 2 * math.pi)) < math.radians(3)
+    assert not any("cannot be told from its opposite" in w for w in d.warnings)
