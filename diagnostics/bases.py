@@ -113,6 +113,12 @@ class Bases:
         return self.channels.index(ChannelKey(station, body, signal))  # type: ignore[arg-type]
 
 
+SPEED_TOLERANCE = 1e-5
+"""Relative margin beyond a basis table's end speeds that still counts as inside: a record at the table's end
+speed has an estimate a few ppm off (order 8 over 2 s resolves about 1e-4), and the cubic spline moves by
+far less than the table's interpolation error over 10 ppm of a basis step."""
+
+
 class LibraryBases:
     """Bases interpolated on a library's basis table: a cubic spline over speed of the real and imaginary
     parts, on the table's own (non-uniform) speeds. The table is sampled so that this spline stays
@@ -134,11 +140,12 @@ class LibraryBases:
         return float(self.speed_hz[0]), float(self.speed_hz[-1])
 
     def at(self, speed_hz: float) -> Bases:
-        """Bases at ``speed_hz``; raise `DiagnosticsError` outside the table's speed range."""
+        """Bases at ``speed_hz``; raise `DiagnosticsError` outside the table's speed range widened by
+        `SPEED_TOLERANCE` of its end speeds (the spline extrapolates that far harmlessly)."""
         low, high = self.speed_range_hz
-        if not low * (1 - 1e-9) <= speed_hz <= high * (1 + 1e-9):
+        if not low * (1 - SPEED_TOLERANCE) <= speed_hz <= high * (1 + SPEED_TOLERANCE):
             raise DiagnosticsError(
-                f"shaft speed {speed_hz * 60:.0f} rpm is outside the library's {low * 60:.0f}-{high * 60:.0f} rpm: "
+                f"shaft speed {speed_hz * 60:.7g} rpm is outside the library's {low * 60:.0f}-{high * 60:.0f} rpm: "
                 "build a library that covers it")
         return Bases(speed_hz=float(speed_hz), channels=self.channels, orders=self.orders, names=self.names,
                      values=np.asarray(self._spline(speed_hz), dtype=complex))
