@@ -40,14 +40,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from diagnostics.io import read  # noqa: E402
-from diagnostics.library import CONDITIONS  # noqa: E402
+from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS  # noqa: E402
 from diagnostics.machine import MachineContext  # noqa: E402
 from diagnostics.pipeline import diagnose  # noqa: E402
 from simulator.defaults import default_library  # noqa: E402
 from simulator.evalset import EvalSetSpec, generate_evaluation_set  # noqa: E402
 from simulator.examples import reference_rig  # noqa: E402
 
-MISALIGNED = ("parallel_misalignment", "angular_misalignment", "combined_misalignment")
 BENIGN = ("healthy", "unbalance")
 SHORT = {"healthy": "heal", "unbalance": "unb", "parallel_misalignment": "par", "angular_misalignment": "ang",
          "combined_misalignment": "comb", "unknown": "unk"}
@@ -129,7 +128,7 @@ def _detectable(truth: dict, d) -> bool:
 
 def _right(truth: dict, answer: str) -> bool:
     if truth.get("family") == "flexible":
-        return answer in MISALIGNED
+        return answer in MISALIGNED_CONDITIONS
     if truth["condition"] in BENIGN:
         return answer in BENIGN
     return answer == truth["condition"]
@@ -163,7 +162,7 @@ def report(results: list[dict]) -> None:
             right = sum(_right(r["truth"], r["diagnosis"].condition) for r in part)
             print(f"   accuracy on detectable records, tier {tier:<10}: {_percent(right, len(part))}")
         benign = [r for r in subset if r["truth"]["condition"] in BENIGN]
-        wrong = sum(r["diagnosis"].condition in MISALIGNED for r in benign)
+        wrong = sum(r["diagnosis"].condition in MISALIGNED_CONDITIONS for r in benign)
         print(f"   healthy or unbalance called misaligned: {_percent(wrong, len(benign))}")
         unknown = sum(r["diagnosis"].condition == "unknown" for r in subset)
         print(f"   unknown: {_percent(unknown, len(subset))}")
@@ -171,7 +170,7 @@ def report(results: list[dict]) -> None:
         print("   answered by: " + ", ".join(f"{k} {v}" for k, v in sorted(tiers.items())))
         _magnitudes(detectable)
     if flexible:
-        called = sum(r["diagnosis"].condition in MISALIGNED for r in flexible)
+        called = sum(r["diagnosis"].condition in MISALIGNED_CONDITIONS for r in flexible)
         print(f"\nflexible-coupling (2X) records called misalignment: {_percent(called, len(flexible))}; answers: "
               + ", ".join(f"{k} {v}" for k, v in Counter(r["diagnosis"].condition for r in flexible).items()))
     _speed(done)
@@ -192,7 +191,7 @@ def _magnitudes(detectable: list[dict]) -> None:
         for r in detectable:
             truth, d = r["truth"], r["diagnosis"]
             interval = getattr(d, key)
-            if truth[key] > 0 and d.method == "model" and d.condition in MISALIGNED and interval.high > 0 \
+            if truth[key] > 0 and d.method == "model" and d.condition in MISALIGNED_CONDITIONS and interval.high > 0 \
                     and _has(d.condition, name):
                 errors.append(abs(interval.estimate - truth[key]) / truth[key])
                 covered += interval.low <= truth[key] <= interval.high

@@ -36,7 +36,12 @@ from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
 from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum
 
-__all__ = ["EvidenceItem", "Severity", "collect_evidence", "iso_zone", "line_noise", "near_coupling", "significant"]
+__all__ = ["TORSIONAL_EVEN", "TORSIONAL_ODD", "EvidenceItem", "Severity", "TorsionalOrders", "collect_evidence",
+           "iso_zone", "line_noise", "near_coupling", "significant", "torsional_orders"]
+
+TORSIONAL_ODD = (1, 3, 5)
+"""The odd torsional orders of the gear-mesh square-wave torque (the paper's model of an offset)."""
+TORSIONAL_EVEN = (2, 4, 6)
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,31 @@ def significant(spectrum: OrderSpectrum, k: int, config: DiagnosticsConfig = DEF
     return bool(amplitude > config.rule_significance * line_noise(spectrum, k, config))
 
 
+@dataclass(frozen=True)
+class TorsionalOrders:
+    """Sizes (rad) of a torsional spectrum's odd and even orders (`TORSIONAL_ODD`, `TORSIONAL_EVEN`) and the
+    noise of the odd ones together."""
+
+    odd: float
+    even: float
+    noise: float
+
+    def dominant(self, config: DiagnosticsConfig = DEFAULT_CONFIG) -> bool:
+        """Significant odd orders at least `rule_torsional_odd_even` times the even ones."""
+        return bool(self.odd > config.rule_significance * self.noise
+                    and self.odd >= config.rule_torsional_odd_even * self.even)
+
+
+def torsional_orders(spectrum: OrderSpectrum, config: DiagnosticsConfig = DEFAULT_CONFIG,
+                     odd_values: np.ndarray | None = None) -> TorsionalOrders:
+    """Odd and even order sizes of ``spectrum`` (root sum square); ``odd_values`` in place of the odd
+    coefficients (e.g. what a fit leaves unexplained of them)."""
+    odd = spectrum.coefficients[list(TORSIONAL_ODD)] if odd_values is None else np.asarray(odd_values)
+    return TorsionalOrders(odd=float(np.linalg.norm(odd)),
+                           even=float(np.linalg.norm(spectrum.amplitude[list(TORSIONAL_EVEN)])),
+                           noise=math.sqrt(sum(line_noise(spectrum, k, config) ** 2 for k in TORSIONAL_ODD)))
+
+
 def near_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: Sequence[int]) -> set[int]:
     """Stations at a coupling or next to one among those measured (all of them when no coupling is known)."""
     measured = sorted({s.station for s in spectra if s.station is not None})
@@ -138,14 +168,11 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
                 "unbalance" if share >= config.rule_1x_dominance else "neutral",
                 f"1X carries {100 * share:.0f} % of the significant line energy"))
     for s in (s for s in spectra if s.kind == "torsional"):
-        odd = float(np.linalg.norm(s.amplitude[[1, 3, 5]]))
-        even = float(np.linalg.norm(s.amplitude[[2, 4, 6]]))
-        noise = math.sqrt(sum(line_noise(s, k, config) ** 2 for k in (1, 3, 5)))
-        hit = odd > config.rule_significance * noise and odd >= config.rule_torsional_odd_even * even
+        t = torsional_orders(s, config)
         items.append(EvidenceItem(
-            "torsional_odd_orders", s.channel, odd, config.rule_significance * noise, "rad",
-            "misalignment" if hit else "no_misalignment",
-            f"odd orders {odd * 1e6:.3g} urad, even {even * 1e6:.3g} urad (gear-mesh square-wave torque)"))
+            "torsional_odd_orders", s.channel, t.odd, config.rule_significance * t.noise, "rad",
+            "misalignment" if t.dominant(config) else "no_misalignment",
+            f"odd orders {t.odd * 1e6:.3g} urad, even {t.even * 1e6:.3g} urad (gear-mesh square-wave torque)"))
     items += _phase_across_coupling(spectra, machine.coupling_stations, config)
     zones = {s.channel: iso_zone(s.pk_pk, speed_hz * 60.0, config) for s in lateral}
     worst = max(lateral, key=lambda s: s.pk_pk, default=None)

@@ -42,7 +42,7 @@ from scipy.special import chdtrc, log_ndtr
 
 from diagnostics.bases import BASIS_ANGLE_ONLY, BASIS_ANGLE_WITH_OFFSET, BASIS_OFFSET, Bases
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
-from diagnostics.library import CONDITIONS
+from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS
 from diagnostics.machine import MachineContext
 from diagnostics.observations import Observations, build_observations
 from diagnostics.orders import OrderSpectrum
@@ -460,8 +460,8 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
     mirror_delta = math.inf
     if kinds and not phase_known:
         mirror = _gauss_newton(obs, weights, kinds, _Angles(angles.psi, angles.tau + math.pi), bounds, phase_known)
-        mirror_chi = float(_profile(obs, weights, kinds, np.array([mirror.psi]), np.array([mirror.tau]), bounds)[0][0, 0])
-        mirror_delta = max(mirror_chi - sol.chi, 0.0)
+        mirror_chi, _ = _profile(obs, weights, kinds, np.array([mirror.psi]), np.array([mirror.tau]), bounds)
+        mirror_delta = max(float(mirror_chi[0, 0]) - sol.chi, 0.0)
     comps = obs.components
     log_z = -0.5 * sol.chi - float(np.sum(comps * np.log(sigma)))
     direction_sigma = math.inf
@@ -577,8 +577,7 @@ def fit_conditions(spectra: Sequence[OrderSpectrum], bases: Bases, *, phase_know
     probabilities = {c: float(w) for c, w in zip(CONDITIONS, weights, strict=True)}
     best = CONDITIONS[int(np.argmax(log_z))]
     explained, strict, p_value = _quality(obs, fits[best], phase_error, config)
-    misaligned = max(("parallel_misalignment", "angular_misalignment", "combined_misalignment"),
-                     key=lambda c: fits[c].log_evidence)
+    misaligned = max(MISALIGNED_CONDITIONS, key=lambda c: fits[c].log_evidence)
     reference = fits[best] if MODELS[best] else fits[misaligned]
     sigma = fits[best].sigma
     psi_grid = np.arange(config.direction_steps) * math.pi / config.direction_steps

@@ -45,6 +45,7 @@ from diagnostics.signatures import BODIES, SIGNALS, ChannelKey, Excitation, Sign
 __all__ = [
     "CONDITIONS",
     "LIBRARY_FORMAT",
+    "MISALIGNED_CONDITIONS",
     "LIBRARY_VERSION",
     "LibraryMetadata",
     "SignatureLibrary",
@@ -55,6 +56,8 @@ __all__ = [
 LIBRARY_FORMAT = "couplingdx.library"
 LIBRARY_VERSION = 2
 CONDITIONS = ("healthy", "unbalance", "parallel_misalignment", "angular_misalignment", "combined_misalignment")
+MISALIGNED_CONDITIONS = CONDITIONS[2:]
+"""The conditions with a misalignment (the one definition the fit, the pipeline and the bench use)."""
 _POINT_ARRAYS = {
     "speed_hz": np.float64, "offset_m": np.float64, "angle_rad": np.float64, "unbalance_kg_m": np.float64,
     "condition": np.uint8, "stable": np.bool_, "done": np.bool_, "spectral_radius": np.float64,

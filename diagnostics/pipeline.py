@@ -28,7 +28,7 @@ from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
 from diagnostics.errors import DiagnosticsError
 from diagnostics.evidence import EvidenceItem, Severity, collect_evidence
 from diagnostics.fit import ConditionFit, FitResult, fit_conditions
-from diagnostics.library import CONDITIONS
+from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS
 from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum, order_analysis
 from diagnostics.records import Record
@@ -38,7 +38,6 @@ from diagnostics.speed import ShaftAngle, shaft_angle
 __all__ = ["DIAGNOSIS_SCHEMA", "METHODS", "BasesProvider", "Diagnosis", "Interval", "diagnose"]
 
 DIAGNOSIS_SCHEMA = "couplingdx.diagnosis/1"
-MISALIGNED = ("parallel_misalignment", "angular_misalignment", "combined_misalignment")
 METHODS = ("model", "model-free")
 DISAGREEMENT_FACTOR = 0.7
 
@@ -260,13 +259,13 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
                            condition in ("parallel_misalignment", "combined_misalignment"), detect_a)
         angle_est = _interval(abs(chosen.angle_rad), chosen.angle_sigma_rad,
                               condition in ("angular_misalignment", "combined_misalignment"), detect_phi)
-        if condition in MISALIGNED:
+        if condition in MISALIGNED_CONDITIONS:
             direction, direction_sigma, modulo = _direction(chosen, condition, machine, config, warnings)
         if condition in ("healthy", "unbalance"):
             warnings.append(f"no misalignment detected: this record would reveal an offset above "
                             f"{_text(detect_a, 1e3, 'mm')} or an angle above {_text(detect_phi, 1e3, 'mrad')} "
                             "in any direction")
-    elif method == "model-free" and condition in MISALIGNED:
+    elif method == "model-free" and condition in MISALIGNED_CONDITIONS:
         warnings.append("model-free verdict: no magnitude is given (only a model backs one)")
     return Diagnosis(
         machine_id=record.machine_id, condition=condition, confidence=confidence, probabilities=probabilities,
@@ -324,8 +323,8 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
         warnings.append(demoted)
         condition = gated
     confidence = probabilities[condition]
-    model_misaligned = condition in MISALIGNED
-    rules_misaligned = rules.condition in MISALIGNED
+    model_misaligned = condition in MISALIGNED_CONDITIONS
+    rules_misaligned = rules.condition in MISALIGNED_CONDITIONS
     if rules_misaligned != model_misaligned:
         confidence *= DISAGREEMENT_FACTOR
         fired = sorted({e.rule for e in evidence if e.supports == "misalignment"})
@@ -402,7 +401,7 @@ def _gate(condition: str, fit: FitResult, probabilities: dict[str, float]) -> tu
     """Report a misalignment component only above its detection limit; else fall back to the likeliest simpler
     class, which keeps its own probability (the warning says what is suspected and how likely it is)."""
     chosen = fit.fits.get(condition)
-    if chosen is None or condition not in MISALIGNED:
+    if chosen is None or condition not in MISALIGNED_CONDITIONS:
         return condition, ""
     offset_ok = abs(chosen.offset_m) >= fit.detection_offset_at_fit_m
     angle_ok = abs(chosen.angle_rad) >= fit.detection_angle_at_fit_rad

@@ -23,14 +23,13 @@ whose fit leaves a misalignment indicator mostly (over half) unexplained hands o
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
-from diagnostics.evidence import EvidenceItem, line_noise, near_coupling, significant
+from diagnostics.evidence import TORSIONAL_ODD, EvidenceItem, line_noise, near_coupling, significant, torsional_orders
 from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum
 
@@ -110,12 +109,11 @@ def unexplained_indicators(spectra: Sequence[OrderSpectrum], rows: Sequence[tupl
                     and abs(residual) >= config.rule_2x_1x * float(s.amplitude[1])):
                 found.append(f"lateral 2X at {s.channel} ({abs(residual) * 1e6:.3g} um unexplained)")
         elif s.kind == "torsional":
-            odd = [1, 3, 5]
-            measured = s.coefficients[odd]
-            residual = measured - np.array([predicted.get((s.channel, k), 0.0) for k in odd])
-            noise = math.sqrt(sum(line_noise(s, k, config) ** 2 for k in odd))
-            even = float(np.linalg.norm(s.amplitude[[2, 4, 6]]))
-            r, m = float(np.linalg.norm(residual)), float(np.linalg.norm(measured))
-            if r > config.rule_significance * noise and r >= 0.5 * m and m >= config.rule_torsional_odd_even * even:
-                found.append(f"torsional odd orders at {s.channel} ({r * 1e6:.3g} urad unexplained)")
+            measured = torsional_orders(s, config)
+            residual = s.coefficients[list(TORSIONAL_ODD)] - np.array(
+                [predicted.get((s.channel, k), 0.0) for k in TORSIONAL_ODD])
+            left = torsional_orders(s, config, odd_values=residual)
+            if (left.odd > config.rule_significance * left.noise and left.odd >= 0.5 * measured.odd
+                    and measured.odd >= config.rule_torsional_odd_even * measured.even):
+                found.append(f"torsional odd orders at {s.channel} ({left.odd * 1e6:.3g} urad unexplained)")
     return found

@@ -13,7 +13,8 @@ from diagnostics.signatures import ChannelKey
 def _table(low_hz: float, high_hz: float) -> LibraryBases:
     speeds = np.linspace(low_hz, high_hz, 6)
     values = (1.0 + 0.1j * speeds)[:, None, None, None] * np.ones((1, 1, 1, 3))
-    return LibraryBases(speeds, ("unbalance_2",), (ChannelKey(2, "shaft", "x"),), (0, 1, 2), values)  # type: ignore[arg-type]
+    channels = (ChannelKey(2, "shaft", "x"),)  # type: ignore[arg-type]
+    return LibraryBases(speeds, ("unbalance_2",), channels, (0, 1, 2), values)
 
 
 @pytest.mark.parametrize("speed_hz", [45.0 - 0.0001, 50.0001])

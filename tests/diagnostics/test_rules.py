@@ -111,3 +111,15 @@ def test_the_phase_rule_reads_the_radial_1x_or_2x_only():
     _, evidence = _verdict(spectra)
     phase = next(e for e in evidence if e.rule == "phase_across_coupling")
     assert phase.note.startswith("1X") and abs(phase.observed) < 1.0
+
+
+def test_torsional_odd_and_even_orders_are_sized_once_for_the_evidence_and_the_unexplained_check():
+    from diagnostics.evidence import torsional_orders
+
+    s = _spectrum("st4_theta", "torsional", 4, {1: 3e-5, 3: 4e-5j, 2: 6e-6, 4: 8e-6})
+    t = torsional_orders(s)
+    assert t.odd == pytest.approx(5e-5) and t.even == pytest.approx(1e-5)
+    assert t.dominant() and not torsional_orders(s, odd_values=np.array([1e-6, 0.0, 0.0])).dominant()
+    _, evidence = _verdict([s])
+    item = next(e for e in evidence if e.rule == "torsional_odd_orders")
+    assert item.observed == pytest.approx(t.odd) and item.threshold == pytest.approx(5 * t.noise)
