@@ -199,14 +199,17 @@ def _magnitudes(detectable: list[dict]) -> None:
             print(f"   {name}: relative error median {100 * statistics.median(errors):.1f} %, 90th percentile "
                   f"{100 * float(np.percentile(errors, 90)):.1f} % (n = {len(errors)}); 95 % interval coverage "
                   f"{100 * covered / len(errors):.1f} %")
-    errors = []
+    errors, axis_only = [], 0
     for r in detectable:
         d, truth = r["diagnosis"], r["truth"]
         if d.direction_rad is not None and "direction_rad" in truth and d.condition == truth["condition"]:
-            errors.append(abs((d.direction_rad - truth["direction_rad"] + math.pi) % (2 * math.pi) - math.pi))
+            period = d.direction_modulo_rad  # 2 pi, or pi where only the axis is reported (no keyphasor)
+            axis_only += period < 2 * math.pi
+            errors.append(abs((d.direction_rad - truth["direction_rad"] + period / 2) % period - period / 2))
     if errors:
         print(f"   direction error: median {math.degrees(statistics.median(errors)):.1f} deg, 90th percentile "
-              f"{math.degrees(float(np.percentile(errors, 90))):.1f} deg (n = {len(errors)})")
+              f"{math.degrees(float(np.percentile(errors, 90))):.1f} deg (n = {len(errors)}; {axis_only} known "
+              "modulo 180 deg only, compared as axes)")
 
 
 def _speed(done: list[dict]) -> None:
