@@ -265,10 +265,6 @@ class _ModelError:
     def per_row(self, obs: Observations) -> np.ndarray:
         return np.where(obs.orders == 0, self.static, self.dynamic)
 
-    @property
-    def largest(self) -> float:
-        return max(self.static, self.dynamic)
-
 
 def _model_error(obs: Observations, residual: np.ndarray, prediction: np.ndarray, phase_error: float,
                  config: DiagnosticsConfig) -> _ModelError:
@@ -441,6 +437,23 @@ def _gauss_newton(obs: Observations, weights: _Weights, kinds: tuple[str, ...], 
     return angles
 
 
+def _systematic(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
+                eps: _ModelError, config: DiagnosticsConfig) -> np.ndarray:
+    """Systematic spread of each misalignment parameter, beside the statistical one: a model error is a scale
+    on the predicted lines, so the static rows' error (eps.static) shifts a parameter by eps.static times the
+    share of it that the static rows determine, the dynamic rows' likewise (the two shares sum to the
+    parameter; the two errors are independent physics, so they add in quadrature), and the rig's scale
+    (`rig_scale_uncertainty`) moves the whole of it."""
+    cols = _columns(obs, kinds, np.array([angles.psi]), np.array([angles.tau]))[0, 0]
+    a = _projected(weights, cols)
+    whitened = np.concatenate([cols.real, cols.imag], axis=0) * weights.w[:, None] @ theta
+    static = np.concatenate([obs.orders == 0, obs.orders == 0])
+    solve = np.linalg.pinv(a.T @ a) @ a.T
+    shares = [solve @ np.where(rows, whitened, 0.0) for rows in (static, ~static)]
+    return np.sqrt((eps.static * shares[0]) ** 2 + (eps.dynamic * shares[1]) ** 2
+                   + (config.rig_scale_uncertainty * theta) ** 2)
+
+
 def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_known: bool,
          phase_error: float) -> ConditionFit:
     kinds = MODELS[condition]
@@ -474,11 +487,8 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
     r = weights.nuisance_sv.size
     turns = math.floor(angles.psi / math.pi)  # psi back into [0, pi): the response to psi + pi is the negative
     values = dict(zip(kinds, sol.theta * (-1.0) ** turns, strict=True))
-    # the model error and the rig's scale are systematic: they scale a magnitude as a whole, beside the
-    # statistical spread
-    systematic = math.hypot(eps.largest, config.rig_scale_uncertainty)
-    spreads = {k: math.hypot(math.sqrt(max(cov[i, i], 0.0)), systematic * abs(values[k]))
-               for i, k in enumerate(kinds)}
+    systematic = _systematic(obs, weights, kinds, angles, sol.theta, eps, config) if kinds else np.zeros(0)
+    spreads = {k: math.hypot(math.sqrt(max(cov[i, i], 0.0)), float(systematic[i])) for i, k in enumerate(kinds)}
     angle_kind = BASIS_ANGLE_ONLY if BASIS_ANGLE_ONLY in kinds else BASIS_ANGLE_WITH_OFFSET
     n_params = len(kinds) + r + (1 if kinds else 0) + (0 if phase_known or not kinds else 1)
     dof = max(int(np.sum(comps)) - n_params, 1)

@@ -388,3 +388,21 @@ def test_referenced_gaps_tell_an_angle_s_direction_from_its_opposite(paper_rig, 
     assert d.condition == "angular_misalignment" and d.direction_modulo_rad == pytest.approx(2 * math.pi)
     assert abs(math.remainder(d.direction_rad - orientation, 2 * math.pi)) < math.radians(3)
     assert not any("cannot be told from its opposite" in w for w in d.warnings)
+
+
+def test_a_static_model_error_does_not_widen_an_offset_the_torsion_measures(paper_rig, bases):
+    """Unreferenced gaps on rigs 30 % off: the static shift is 100 % off (its inferred model error is at the
+    bound), but the offset is read from the torsional odd orders, whose model error is a few %. Each
+    group's model error widens a parameter by the share of it that group determines: the offset's interval
+    stays a fraction of its size (it was +-200 %) and still covers the truth."""
+    from simulator.field import perturbed_rig
+
+    op = _op(offset_m=0.2e-3, angle_rad=4.4e-3, unbalance=0.5e-3)
+    covered, widths = 0, []
+    for k in range(6):
+        other, _ = perturbed_rig(paper_rig, np.random.default_rng(100 + k))
+        d = diagnose(_record(other, op, seed=k), bases, coupling_stations=COUPLING)
+        assert d.method == "model" and d.condition in ("parallel_misalignment", "combined_misalignment")
+        covered += d.offset_m.low <= 0.2e-3 <= d.offset_m.high
+        widths.append((d.offset_m.high - d.offset_m.low) / (2 * d.offset_m.estimate))
+    assert covered == 6 and float(np.median(widths)) < 0.8, widths
