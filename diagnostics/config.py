@@ -72,9 +72,13 @@ class DiagnosticsConfig:
     """Mismatch of a predicted line (as a fraction of the prediction) that still counts as explained when the
     fit's explained fraction is judged: a rig model of a real machine gets a line's size right to about this."""
     min_explained_fraction: float = 0.7
-    """The model tier answers only if its best fit explains at least this fraction of the record's signal
-    energy above noise (and leaves no misalignment indicator of the rules unexplained); else the model-free
-    tier does."""
+    """The model tier answers only if one of its plausible fits (`plausible_probability`) explains at least
+    this fraction of the record's signal energy above noise (and the best leaves no misalignment indicator of
+    the rules unexplained); else the model-free tier does."""
+    plausible_probability: float = 0.01
+    """A condition this probable or more counts when the model's adequacy is judged: where the evidence cannot
+    choose between healthy and a weak unbalance, the likeliest (healthy) leaves the weak 1X unexplained
+    although the model (its unbalance fit) explains it."""
     fit_p_value_warning: float = 1e-3
     """Below this goodness-of-fit p-value (at the trusted model error) the diagnosis warns that the model
     does not fit the record to within its noise and states the model error it inferred."""

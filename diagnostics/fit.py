@@ -102,6 +102,8 @@ class FitResult:
     mismatch of `model_tolerance` of its prediction (1 if there is no signal)."""
     explained_fraction_strict: float
     """The same with no line forgiven anything."""
+    explained_fractions: dict[str, float]
+    """`explained_fraction` of every condition's fit (the best one's is the figure above)."""
     detection_offset_m: float
     """Smallest offset the record reveals in any direction."""
     detection_angle_rad: float
@@ -587,6 +589,7 @@ def fit_conditions(spectra: Sequence[OrderSpectrum], bases: Bases, *, phase_know
     probabilities = {c: float(w) for c, w in zip(CONDITIONS, weights, strict=True)}
     best = CONDITIONS[int(np.argmax(log_z))]
     explained, strict, p_value = _quality(obs, fits[best], phase_error, config)
+    fractions = {c: explained if c == best else _quality(obs, fits[c], phase_error, config)[0] for c in CONDITIONS}
     misaligned = max(MISALIGNED_CONDITIONS, key=lambda c: fits[c].log_evidence)
     reference = fits[best] if MODELS[best] else fits[misaligned]
     sigma = fits[best].sigma
@@ -598,7 +601,7 @@ def fit_conditions(spectra: Sequence[OrderSpectrum], bases: Bases, *, phase_know
     offset_fit = _detection_limit(obs, sigma, BASIS_OFFSET, (BASIS_ANGLE_WITH_OFFSET,), psi, tau, config)[0]
     angle_fit = _detection_limit(obs, sigma, BASIS_ANGLE_ONLY, (), psi, tau, config)[0]
     return FitResult(fits=fits, probabilities=probabilities, best=best, p_value=p_value, explained_fraction=explained,
-                     explained_fraction_strict=strict,
+                     explained_fraction_strict=strict, explained_fractions=fractions,
                      detection_offset_m=float(np.max(offset_any)), detection_angle_rad=float(np.max(angle_any)),
                      detection_offset_at_fit_m=float(offset_fit), detection_angle_at_fit_rad=float(angle_fit),
                      observations=obs)

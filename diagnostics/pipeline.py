@@ -7,8 +7,9 @@ cannot answer -> the verdict.
 
 Which tier answers, and why, is part of every diagnosis (``method``, ``tier_reason``):
 
-- ``model``: the rig model's best fit explains at least `min_explained_fraction` of the record's signal
-  energy above noise and leaves no misalignment indicator mostly unexplained. Its probabilities are the
+- ``model``: a plausible fit of the rig model (the best, or one of at least `plausible_probability`)
+  explains at least `min_explained_fraction` of the record's signal energy above noise, and the best
+  leaves no misalignment indicator mostly unexplained. Its probabilities are the
   models' posterior; offset and angle come with 95 % intervals. Where the rules disagree with it, the
   confidence is lowered and a warning says which rule.
 - ``model-free``: no rig model, a speed outside the library, or a model that leaves the record unexplained;
@@ -245,7 +246,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
     if fit is not None:
         _fit_warnings(fit, config, warnings)
     if adequate and fit is not None:
-        verdict = _model_verdict(fit, rules, evidence, config, warnings)
+        verdict = _model_verdict(fit, rules, evidence, config, warnings, model_reason)
     else:
         verdict = _rules_verdict(rules, model_reason, warnings)
     condition, confidence, probabilities, method, reason, chosen = verdict
@@ -283,14 +284,19 @@ def _adequacy(fit: FitResult | None, spectra: tuple[OrderSpectrum, ...], machine
     if fit is None:
         return False, reason
     best = fit.fits[fit.best]
-    if fit.explained_fraction < config.min_explained_fraction:
+    plausible = [c for c in CONDITIONS if fit.probabilities[c] >= config.plausible_probability] or [fit.best]
+    explaining = max(plausible, key=fit.explained_fractions.__getitem__)
+    explained = fit.explained_fractions[explaining]
+    if explained < config.min_explained_fraction:
         return False, (f"the rig model's best fit ({fit.best}) explains {100 * fit.explained_fraction:.0f} % of the "
-                       f"record's signal above noise (less than {100 * config.min_explained_fraction:.0f} %)")
+                       f"record's signal above noise, and no plausible fit more than {100 * explained:.0f} % "
+                       f"(less than {100 * config.min_explained_fraction:.0f} %)")
     left = unexplained_indicators(spectra, fit.rows, best.prediction, machine, config)
     if left:
         return False, "the rig model leaves misalignment indicators unexplained: " + "; ".join(left)
-    return True, (f"the rig model's best fit explains {100 * fit.explained_fraction:.0f} % of the record's signal "
-                  "above noise")
+    which = ("best fit" if explaining == fit.best
+             else f"{explaining} fit (probability {fit.probabilities[explaining]:.2f})")
+    return True, f"the rig model's {which} explains {100 * explained:.0f} % of the record's signal above noise"
 
 
 def _fit_warnings(fit: FitResult, config: DiagnosticsConfig, warnings: list[str]) -> None:
@@ -313,7 +319,7 @@ Verdict = tuple[str, float, dict[str, float], str, str, ConditionFit | None]
 
 
 def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceItem], config: DiagnosticsConfig,
-                   warnings: list[str]) -> Verdict:
+                   warnings: list[str], reason: str) -> Verdict:
     probabilities = dict(fit.probabilities)
     probabilities["unknown"] = 0.0
     _fold_unobservable(probabilities, fit, config, warnings)
@@ -333,8 +339,6 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
             + (f"rules {', '.join(fired)} suggest misalignment" if rules_misaligned
                else "no rule fires although the model finds misalignment")
             + f"; confidence lowered by {DISAGREEMENT_FACTOR:g}x")
-    reason = (f"the rig model's best fit explains {100 * fit.explained_fraction:.0f} % of the record's signal above "
-              "noise")
     return condition, confidence, probabilities, "model", reason, fit.fits.get(condition)
 
 

@@ -406,3 +406,18 @@ def test_a_static_model_error_does_not_widen_an_offset_the_torsion_measures(pape
         covered += d.offset_m.low <= 0.2e-3 <= d.offset_m.high
         widths.append((d.offset_m.high - d.offset_m.low) / (2 * d.offset_m.estimate))
     assert covered == 6 and float(np.median(widths)) < 0.8, widths
+
+
+def test_a_weak_line_the_simpler_class_leaves_is_still_the_model_s_to_answer(paper_rig, bases):
+    """A 1X of about three model-error floors (unbalance 0.4 g m, lab noise): the evidence cannot choose between
+    healthy and unbalance, and healthy, the likeliest by a little, leaves that 1X unexplained. The model still
+    explains the record (its unbalance fit does), so the model tier answers; judging adequacy by the likeliest
+    fit alone handed such records to the rules with 'explains 0 %'."""
+    lab = NoiseSpec(lateral_m=1e-9, torsional_rad=10e-9, gap_m=0.3e-6)
+    answered = []
+    for seed in range(4):
+        record = _record(paper_rig, _op(unbalance=0.4e-3), layout="lateral", seed=seed, noise=lab)
+        d = diagnose(record, bases, machine=_referenced(record))
+        assert d.condition in ("healthy", "unbalance"), d.condition
+        answered.append(d.method)
+    assert answered == ["model"] * 4, answered
