@@ -379,11 +379,18 @@ def _rules_verdict(rules: RuleVerdict, model_reason: str, warnings: list[str]) -
 
 
 def _direction(fit: ConditionFit, condition: str, machine: MachineContext, config: DiagnosticsConfig,
-               warnings: list[str]) -> tuple[float, float, float]:
+               warnings: list[str]) -> tuple[float | None, float | None, float]:
     """Direction of the misalignment (fixed frame, from vertical towards horizontal) in [0, 2 pi), its sigma and
     the modulo it is known to: pi (the axis, in [0, pi)) when the mirrored mode of a record without a
     keyphasor fits within `direction_ambiguity_chi2`. The angle's sign relative to the offset is the same in
-    both modes, so it is kept either way."""
+    both modes, so it is kept either way. None when the record does not determine even the axis (its 95 %
+    interval spans the half-turn: torsional sensors alone without a keyphasor, whose phases turn with the
+    direction as with a start phase)."""
+    if not math.isfinite(fit.direction_sigma_rad) or 1.96 * fit.direction_sigma_rad >= math.pi / 2:
+        warnings.append(f"the misalignment's direction is not determined by this record (its 95 % interval, "
+                        f"+-{math.degrees(1.96 * fit.direction_sigma_rad):.0f} deg, spans the half-turn): "
+                        "not reported")
+        return None, None, 2 * math.pi
     lead = fit.offset_m if condition != "angular_misalignment" else fit.angle_rad
     psi = fit.direction_rad + (math.pi if lead < 0 else 0.0)
     if machine.mirrored:

@@ -421,3 +421,15 @@ def test_a_weak_line_the_simpler_class_leaves_is_still_the_model_s_to_answer(pap
         assert d.condition in ("healthy", "unbalance"), d.condition
         answered.append(d.method)
     assert answered == ["model"] * 4, answered
+
+
+def test_a_direction_the_record_does_not_determine_is_not_reported(paper_rig, bases):
+    """Torsional sensors alone without a keyphasor: turning the misalignment turns every torsional order's phase
+    as a start phase would, so the direction is not in the record (its 95 % interval spans the half-turn). The
+    offset is still measured; the direction is None, with a warning."""
+    record = _tacholess(paper_rig, _op(offset_m=0.2e-3, unbalance=1e-3, orientation_rad=math.radians(30)), 0,
+                        probes=False)
+    d = diagnose(record, bases, coupling_stations=COUPLING)
+    assert d.condition == "parallel_misalignment" and d.offset_m.low <= 0.2e-3 <= d.offset_m.high
+    assert d.direction_rad is None and d.to_dict()["direction_rad"] is None
+    assert any("direction is not determined" in w for w in d.warnings)
