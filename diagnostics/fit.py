@@ -515,17 +515,17 @@ def _measurement_noise(obs: Observations, config: DiagnosticsConfig) -> np.ndarr
     noise and, for order 0, the gap's uncertainty; the observation's sigma less its model-error floor. A
     noise-free channel keeps the ~100 dB resolution `observations` gives it."""
     variance = obs.noise**2 - _floors(obs, config) ** 2
-    largest: dict[str, float] = {}
-    for (channel, order), y in zip(obs.rows, obs.y, strict=True):
-        if order > 0:
-            largest[channel] = max(largest.get(channel, 0.0), abs(complex(y)))
-    resolution = np.array([1e-5 * largest.get(channel, 0.0) + 1e-18 for channel, _ in obs.rows])
+    _, channel = np.unique([name for name, _ in obs.rows], return_inverse=True)
+    largest = np.zeros(int(channel.max(initial=-1)) + 1)
+    np.maximum.at(largest, channel, np.where(obs.orders > 0, np.abs(obs.y), 0.0))
+    resolution = 1e-5 * largest[channel] + 1e-18
     return np.sqrt(np.maximum(variance, resolution**2))
 
 
-def _quality(obs: Observations, fit: ConditionFit, phase_error: float, config: DiagnosticsConfig
-             ) -> tuple[float, float, float]:
-    """(explained fraction, strict explained fraction, p-value at the trusted model error) of a fit.
+def _quality(obs: Observations, fit: ConditionFit, measurement: np.ndarray, phase_error: float,
+             config: DiagnosticsConfig) -> tuple[float, float, float]:
+    """(explained fraction, strict explained fraction, p-value at the trusted model error) of a fit, given the
+    rows' measurement noise (`_measurement_noise`).
 
     Both fractions are of the record's signal energy above noise, whitened as the fit weighs it (noise and
     floors). The energy pure noise would contribute is what the measurement noise gives at that weighting,
@@ -541,7 +541,6 @@ def _quality(obs: Observations, fit: ConditionFit, phase_error: float, config: D
     freedom, so the p-value is conservative.
     """
     comps = obs.components
-    measurement = _measurement_noise(obs, config)
     noise_share = float(np.sum(comps * measurement**2 / obs.noise**2))  # E[sum |noise|^2 / sigma^2]
     signal = float(np.sum(np.abs(obs.y) ** 2 / obs.noise**2)) - noise_share
     residual = obs.y - fit.prediction
@@ -588,8 +587,10 @@ def fit_conditions(spectra: Sequence[OrderSpectrum], bases: Bases, *, phase_know
     weights /= weights.sum()
     probabilities = {c: float(w) for c, w in zip(CONDITIONS, weights, strict=True)}
     best = CONDITIONS[int(np.argmax(log_z))]
-    explained, strict, p_value = _quality(obs, fits[best], phase_error, config)
-    fractions = {c: explained if c == best else _quality(obs, fits[c], phase_error, config)[0] for c in CONDITIONS}
+    measurement = _measurement_noise(obs, config)
+    explained, strict, p_value = _quality(obs, fits[best], measurement, phase_error, config)
+    fractions = {c: explained if c == best else _quality(obs, fits[c], measurement, phase_error, config)[0]
+                 for c in CONDITIONS}
     misaligned = max(MISALIGNED_CONDITIONS, key=lambda c: fits[c].log_evidence)
     reference = fits[best] if MODELS[best] else fits[misaligned]
     sigma = fits[best].sigma
