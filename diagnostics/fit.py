@@ -529,7 +529,8 @@ def _quality(obs: Observations, fit: ConditionFit, measurement: np.ndarray, phas
 
     Both fractions are of the record's signal energy above noise, whitened as the fit weighs it (noise and
     floors). The energy pure noise would contribute is what the measurement noise gives at that weighting,
-    not one unit per component: the floors make a whitened noise component much smaller than one. The
+    not one unit per component: the floors make a whitened noise component much smaller than one. Below 5
+    standard deviations of that noise energy (and 25) there is no signal to explain (fraction 1). The
     strict fraction counts every residual; the other forgives each line a mismatch up to `model_tolerance`
     of its prediction (a rig model of a real machine gets a line's size right to about that), so that it
     measures what the model leaves unexplained, not how well the rig is known: a line the model does not
@@ -541,7 +542,10 @@ def _quality(obs: Observations, fit: ConditionFit, measurement: np.ndarray, phas
     freedom, so the p-value is conservative.
     """
     comps = obs.components
-    noise_share = float(np.sum(comps * measurement**2 / obs.noise**2))  # E[sum |noise|^2 / sigma^2]
+    share = measurement**2 / obs.noise**2  # per real component, E[|noise|^2 / sigma^2]
+    noise_share = float(np.sum(comps * share))
+    # signal counts above 5 standard deviations of the noise energy's own fluctuation (and at least 25)
+    no_signal = max(25.0, 5.0 * math.sqrt(2.0 * float(np.sum(comps * share**2))))
     signal = float(np.sum(np.abs(obs.y) ** 2 / obs.noise**2)) - noise_share
     residual = obs.y - fit.prediction
     size = np.abs(residual)
@@ -550,7 +554,7 @@ def _quality(obs: Observations, fit: ConditionFit, measurement: np.ndarray, phas
 
     def fraction(r: np.ndarray) -> float:
         unexplained = float(np.sum(r**2 / obs.noise**2)) - left_noise
-        return 1.0 if signal <= 25.0 else float(np.clip(1.0 - max(unexplained, 0.0) / signal, 0.0, 1.0))
+        return 1.0 if signal <= no_signal else float(np.clip(1.0 - max(unexplained, 0.0) / signal, 0.0, 1.0))
 
     scale, timing = _variance_scale(obs, fit.prediction, phase_error)
     trusted = measurement**2 + timing + config.model_error**2 * scale

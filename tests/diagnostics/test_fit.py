@@ -215,3 +215,12 @@ def test_the_rig_scale_uncertainty_widens_the_spreads_in_quadrature(bases):
     assert scaled.offset_sigma_m**2 == pytest.approx(exact.offset_sigma_m**2 + systematic * exact.offset_m**2, rel=1e-6)
     assert scaled.angle_sigma_rad**2 == pytest.approx(exact.angle_sigma_rad**2 + systematic * exact.angle_rad**2,
                                                       rel=1e-6)
+
+
+def test_pure_noise_is_no_signal_to_explain(bases):
+    """Without floors the noise energy of ~120 real components fluctuates by sqrt(2 x 120) = 15: a fixed 'no
+    signal' threshold of 25 took one pure-noise record in twenty for signal that the healthy fit leaves wholly
+    unexplained (explained 0, the model tier handing over). Signal counts above 5 sigma of that fluctuation."""
+    fractions = [fit_conditions(_spectra(bases, rng=np.random.default_rng(seed)), bases, phase_known=True,
+                                config=_config()).explained_fraction for seed in range(40)]
+    assert min(fractions) == 1.0, sorted(fractions)[:3]
