@@ -22,10 +22,14 @@ So a rig that is 30 % off still fits, with intervals that say so, while a line t
 at all is never excused by it. A rig off by a common scale leaves no residual at all; its stated
 uncertainty (`rig_scale_uncertainty`) is added to the offset and angle spreads in quadrature.
 
-The models are compared by their evidence (Laplace approximation with uniform priors up to the configured
-bounds, the two angles included), which gives calibrated probabilities and penalises a parameter the data
-do not need. Fit quality is reported as its own figures: the fraction of the signal energy above noise the
-fit explains, and the goodness-of-fit p-value at the trusted model error. The detection limit of a
+The models are compared by their evidence (uniform priors up to the configured bounds, the two angles
+included), which gives calibrated probabilities and penalises a parameter the data do not need. The linear
+parameters (offset, angle, unbalance) are integrated exactly over their prior box, per eigen-direction, so
+no parameter's Occam factor exceeds its prior volume and one the record cannot see costs and gains nothing;
+the angles take the same integral on the curvature of their profile likelihood. A parameter estimated far
+beyond its prior bound (an unbalance above `max_unbalance_kg_m`) pays the likelihood's tail there. Fit
+quality is reported as its own figures: the fraction of the signal energy above noise the fit explains,
+and the goodness-of-fit p-value at the trusted model error. The detection limit of a
 component is the size that would move the fit by ``detection_sigma`` standard deviations once the other
 parameters have absorbed what they can.
 """
