@@ -41,14 +41,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from diagnostics.io import read  # noqa: E402
-from diagnostics.library import CONDITIONS  # noqa: E402
+from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS  # noqa: E402
 from diagnostics.machine import MachineContext  # noqa: E402
 from diagnostics.pipeline import diagnose  # noqa: E402
 from simulator.defaults import default_library  # noqa: E402
 from simulator.evalset import EvalSetSpec, generate_evaluation_set  # noqa: E402
 from simulator.examples import reference_rig  # noqa: E402
 
-MISALIGNED = ("parallel_misalignment", "angular_misalignment", "combined_misalignment")
 BENIGN = ("healthy", "unbalance")
 SHORT = {"healthy": "heal", "unbalance": "unb", "parallel_misalignment": "par", "angular_misalignment": "ang",
          "combined_misalignment": "comb", "unknown": "unk"}
@@ -130,7 +129,7 @@ def _detectable(truth: dict, d) -> bool:
 
 def _right(truth: dict, answer: str) -> bool:
     if truth.get("family") == "flexible":
-        return answer in MISALIGNED
+        return answer in MISALIGNED_CONDITIONS
     if truth["condition"] in BENIGN:
         return answer in BENIGN
     return answer == truth["condition"]
@@ -169,7 +168,7 @@ def report(results: list[dict]) -> None:
         found = sum(r["diagnosis"].condition in MISALIGNED for r in misaligned)
         print(f"   misaligned records called some misalignment, all records: {_percent(found, len(misaligned))}")
         benign = [r for r in subset if r["truth"]["condition"] in BENIGN]
-        wrong = sum(r["diagnosis"].condition in MISALIGNED for r in benign)
+        wrong = sum(r["diagnosis"].condition in MISALIGNED_CONDITIONS for r in benign)
         print(f"   healthy or unbalance called misaligned: {_percent(wrong, len(benign))}")
         unknown = sum(r["diagnosis"].condition == "unknown" for r in subset)
         print(f"   unknown: {_percent(unknown, len(subset))}")
@@ -177,7 +176,7 @@ def report(results: list[dict]) -> None:
         print("   answered by: " + ", ".join(f"{k} {v}" for k, v in sorted(tiers.items())))
         _magnitudes(detectable)
     if flexible:
-        called = sum(r["diagnosis"].condition in MISALIGNED for r in flexible)
+        called = sum(r["diagnosis"].condition in MISALIGNED_CONDITIONS for r in flexible)
         print(f"\nflexible-coupling (2X) records called misalignment: {_percent(called, len(flexible))}; answers: "
               + ", ".join(f"{k} {v}" for k, v in Counter(r["diagnosis"].condition for r in flexible).items()))
     _speed(done)
@@ -198,7 +197,7 @@ def _magnitudes(detectable: list[dict]) -> None:
         for r in detectable:
             truth, d = r["truth"], r["diagnosis"]
             interval = getattr(d, key)
-            if truth[key] > 0 and d.method == "model" and d.condition in MISALIGNED and interval.high > 0 \
+            if truth[key] > 0 and d.method == "model" and d.condition in MISALIGNED_CONDITIONS and interval.high > 0 \
                     and _has(d.condition, name):
                 errors.append(abs(interval.estimate - truth[key]) / truth[key])
                 covered += interval.low <= truth[key] <= interval.high
@@ -206,14 +205,17 @@ def _magnitudes(detectable: list[dict]) -> None:
             print(f"   {name}: relative error median {100 * statistics.median(errors):.1f} %, 90th percentile "
                   f"{100 * float(np.percentile(errors, 90)):.1f} % (n = {len(errors)}); 95 % interval coverage "
                   f"{100 * covered / len(errors):.1f} %")
-    errors = []
+    errors, axis_only = [], 0
     for r in detectable:
         d, truth = r["diagnosis"], r["truth"]
         if d.direction_rad is not None and "direction_rad" in truth and d.condition == truth["condition"]:
-            errors.append(abs((d.direction_rad - truth["direction_rad"] + math.pi) % (2 * math.pi) - math.pi))
+            period = d.direction_modulo_rad  # 2 pi, or pi where only the axis is reported (no keyphasor)
+            axis_only += period < 2 * math.pi
+            errors.append(abs((d.direction_rad - truth["direction_rad"] + period / 2) % period - period / 2))
     if errors:
         print(f"   direction error: median {math.degrees(statistics.median(errors)):.1f} deg, 90th percentile "
-              f"{math.degrees(float(np.percentile(errors, 90))):.1f} deg (n = {len(errors)})")
+              f"{math.degrees(float(np.percentile(errors, 90))):.1f} deg (n = {len(errors)}; {axis_only} known "
+              "modulo 180 deg only, compared as axes)")
 
 
 def _speed(done: list[dict]) -> None:

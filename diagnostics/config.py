@@ -56,6 +56,11 @@ class DiagnosticsConfig:
     max_model_error: float = 1.0
     """Largest relative model error the fit may infer from a record (a rig model of a real machine is
     often 10-50 % off in amplitude near resonances): beyond it the model explains nothing."""
+    rig_scale_uncertainty: float = 0.15
+    """Relative 1-sigma uncertainty of a signature's magnitude from the rig's constants (bearing, coupling and
+    damper coefficients of a real machine are known to 20-30 %). A stiffer or softer rig rescales a signature
+    as a whole, which the fit absorbs into the estimate and leaves no residual, so no inferred model error
+    can show it: it enters the offset and angle intervals in quadrature, stated, not inferred."""
     floor_lateral_m: float = 0.05e-6
     """Absolute model-error floor of a lateral line: probe runout after slow-roll compensation, bearing
     nonlinearity and gravity give unmodelled lateral lines of this size on any real machine."""
@@ -67,9 +72,13 @@ class DiagnosticsConfig:
     """Mismatch of a predicted line (as a fraction of the prediction) that still counts as explained when the
     fit's explained fraction is judged: a rig model of a real machine gets a line's size right to about this."""
     min_explained_fraction: float = 0.7
-    """The model tier answers only if its best fit explains at least this fraction of the record's signal
-    energy above noise (and leaves no misalignment indicator of the rules unexplained); else the model-free
-    tier does."""
+    """The model tier answers only if one of its plausible fits (`plausible_probability`) explains at least
+    this fraction of the record's signal energy above noise (and the best leaves no misalignment indicator of
+    the rules unexplained); else the model-free tier does."""
+    plausible_probability: float = 0.01
+    """A condition this probable or more counts when the model's adequacy is judged: where the evidence cannot
+    choose between healthy and a weak unbalance, the likeliest (healthy) leaves the weak 1X unexplained
+    although the model (its unbalance fit) explains it."""
     fit_p_value_warning: float = 1e-3
     """Below this goodness-of-fit p-value (at the trusted model error) the diagnosis warns that the model
     does not fit the record to within its noise and states the model error it inferred."""
@@ -80,6 +89,10 @@ class DiagnosticsConfig:
     max_angle_rad: float = 20e-3
     max_unbalance_kg_m: float = 10e-3
     """Bounds of the uniform priors used for the model evidence."""
+    direction_ambiguity_chi2: float = 9.0
+    """Without a keyphasor, the misalignment's direction and its opposite (start phase + pi) differ only in the
+    even orders and the static shift; when the mirrored mode fits within this chi-square (3 sigma) of the best,
+    only the axis (modulo pi) is reported, with a warning."""
     start_phase_steps: int = 36
     """Grid of the unknown start phase when there is no keyphasor (refined afterwards)."""
     direction_steps: int = 12

@@ -6,12 +6,16 @@ Each `EvidenceItem` is one observation from the order spectra and what it sugges
 - ``lateral_2x_1x``: the lateral 2X against 1X at each probe; near a coupling, a significant 2X of at least
   half the 1X is the classic misalignment rule (ISO 13373-3 and common practice: parallel misalignment);
 - ``centreline_shift``: the static reading against the probe's reference gap (only where one is given: an
-  unreferenced gap says nothing); a significant shift near the coupling suggests misalignment (in the
-  paper's model the angle loads the coupling's angular damper and shifts the centreline);
-- ``torsional_odd_orders``: odd torsional orders (1, 3, 5X) significant and at least twice the even ones,
-  the square-wave gear-mesh torque of the paper's model (a parallel offset);
-- ``phase_across_coupling``: the phase difference of the dominant order between probes either side of the
-  coupling (near 180 deg suggests angular misalignment; informative only with a misalignment indicator);
+  unreferenced gap says nothing); a significant shift near the coupling suggests misalignment. This is a
+  signature of the paper's model (the angle loads the coupling's angular damper and shifts the
+  centreline), not an established field rule: a real centreline also moves with load, oil film and heat;
+- ``torsional_odd_orders``: odd torsional orders (1, 3, 5X) significant and at least twice the even ones.
+  This too is the paper's model's signature (the square-wave gear-mesh torque of a parallel offset), not
+  common practice; few machines have torsional sensors to check it against;
+- ``phase_across_coupling``: the phase difference of the radial 1X or 2X (whichever is stronger) between
+  probes either side of the coupling. Common practice: radial phase about 180 deg across the coupling is
+  parallel (offset) misalignment, axial phase 180 deg is angular; records here have no axial probes, so
+  this rule speaks for an offset only (and only beside a misalignment indicator);
 - ``dominant_1x``: the share of the dynamic line energy carried by 1X (a steady, dominant 1X is unbalance).
 
 A line counts when its amplitude exceeds `rule_significance` times its noise (RMS) and the model-error floor
@@ -32,7 +36,12 @@ from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
 from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum
 
-__all__ = ["EvidenceItem", "Severity", "collect_evidence", "iso_zone", "line_noise", "near_coupling", "significant"]
+__all__ = ["TORSIONAL_EVEN", "TORSIONAL_ODD", "EvidenceItem", "Severity", "TorsionalOrders", "collect_evidence",
+           "iso_zone", "line_noise", "near_coupling", "significant", "torsional_orders"]
+
+TORSIONAL_ODD = (1, 3, 5)
+"""The odd torsional orders of the gear-mesh square-wave torque (the paper's model of an offset)."""
+TORSIONAL_EVEN = (2, 4, 6)
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,31 @@ def significant(spectrum: OrderSpectrum, k: int, config: DiagnosticsConfig = DEF
     return bool(amplitude > config.rule_significance * line_noise(spectrum, k, config))
 
 
+@dataclass(frozen=True)
+class TorsionalOrders:
+    """Sizes (rad) of a torsional spectrum's odd and even orders (`TORSIONAL_ODD`, `TORSIONAL_EVEN`) and the
+    noise of the odd ones together."""
+
+    odd: float
+    even: float
+    noise: float
+
+    def dominant(self, config: DiagnosticsConfig = DEFAULT_CONFIG) -> bool:
+        """Significant odd orders at least `rule_torsional_odd_even` times the even ones."""
+        return bool(self.odd > config.rule_significance * self.noise
+                    and self.odd >= config.rule_torsional_odd_even * self.even)
+
+
+def torsional_orders(spectrum: OrderSpectrum, config: DiagnosticsConfig = DEFAULT_CONFIG,
+                     odd_values: np.ndarray | None = None) -> TorsionalOrders:
+    """Odd and even order sizes of ``spectrum`` (root sum square); ``odd_values`` in place of the odd
+    coefficients (e.g. what a fit leaves unexplained of them)."""
+    odd = spectrum.coefficients[list(TORSIONAL_ODD)] if odd_values is None else np.asarray(odd_values)
+    return TorsionalOrders(odd=float(np.linalg.norm(odd)),
+                           even=float(np.linalg.norm(spectrum.amplitude[list(TORSIONAL_EVEN)])),
+                           noise=math.sqrt(sum(line_noise(spectrum, k, config) ** 2 for k in TORSIONAL_ODD)))
+
+
 def near_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: Sequence[int]) -> set[int]:
     """Stations at a coupling or next to one among those measured (all of them when no coupling is known)."""
     measured = sorted({s.station for s in spectra if s.station is not None})
@@ -134,14 +168,11 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
                 "unbalance" if share >= config.rule_1x_dominance else "neutral",
                 f"1X carries {100 * share:.0f} % of the significant line energy"))
     for s in (s for s in spectra if s.kind == "torsional"):
-        odd = float(np.linalg.norm(s.amplitude[[1, 3, 5]]))
-        even = float(np.linalg.norm(s.amplitude[[2, 4, 6]]))
-        noise = math.sqrt(sum(line_noise(s, k, config) ** 2 for k in (1, 3, 5)))
-        hit = odd > config.rule_significance * noise and odd >= config.rule_torsional_odd_even * even
+        t = torsional_orders(s, config)
         items.append(EvidenceItem(
-            "torsional_odd_orders", s.channel, odd, config.rule_significance * noise, "rad",
-            "misalignment" if hit else "no_misalignment",
-            f"odd orders {odd * 1e6:.3g} urad, even {even * 1e6:.3g} urad (gear-mesh square-wave torque)"))
+            "torsional_odd_orders", s.channel, t.odd, config.rule_significance * t.noise, "rad",
+            "misalignment" if t.dominant(config) else "no_misalignment",
+            f"odd orders {t.odd * 1e6:.3g} urad, even {t.even * 1e6:.3g} urad (gear-mesh square-wave torque)"))
     items += _phase_across_coupling(spectra, machine.coupling_stations, config)
     zones = {s.channel: iso_zone(s.pk_pk, speed_hz * 60.0, config) for s in lateral}
     worst = max(lateral, key=lambda s: s.pk_pk, default=None)
@@ -154,7 +185,9 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
 
 def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: Sequence[int],
                            config: DiagnosticsConfig) -> list[EvidenceItem]:
-    """Phase difference of the dominant significant order between sensors either side of the coupling."""
+    """Phase difference between sensors either side of the coupling: of the stronger of the radial 1X and 2X
+    (both sides significant) for lateral probes, of the dominant significant order for torsional sensors
+    (reported, never an indicator)."""
     if len(coupling_stations) < 2:
         return []
     left, right = min(coupling_stations), max(coupling_stations)
@@ -167,7 +200,8 @@ def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: 
             continue
         sa = max(a, key=lambda s: s.station)
         sb = min(b, key=lambda s: s.station)
-        orders = [k for k in range(1, len(sa.orders)) if significant(sa, k, config) and significant(sb, k, config)]
+        candidates = range(1, len(sa.orders)) if kind == "torsional" else (1, 2)
+        orders = [k for k in candidates if significant(sa, k, config) and significant(sb, k, config)]
         if not orders:
             continue
         k = max(orders, key=lambda k: sa.amplitude[k] + sb.amplitude[k])
@@ -176,6 +210,6 @@ def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: 
         items.append(EvidenceItem(
             "phase_across_coupling", f"{sa.channel}/{sb.channel}", math.degrees(diff), None, "deg",
             "neutral", f"{k}X phase of {sb.channel} minus {sa.channel}"
-            + (": opposed across the coupling (angular misalignment, with a misalignment indicator)" if opposed
-               else "")))
+            + (": opposed across the coupling (radial: parallel misalignment, with a misalignment indicator)"
+               if opposed else "")))
     return items

@@ -19,12 +19,17 @@ Model error: each observation's variance is its noise and floors (`observations`
 |prediction|^2, with dphi the keyphasor's timing error and eps the relative model error, inferred per
 condition by maximum likelihood between `model_error` (what the model is trusted to) and `max_model_error`.
 So a rig that is 30 % off still fits, with intervals that say so, while a line the model does not predict
-at all is never excused by it.
+at all is never excused by it. A rig off by a common scale leaves no residual at all; its stated
+uncertainty (`rig_scale_uncertainty`) is added to the offset and angle spreads in quadrature.
 
-The models are compared by their evidence (Laplace approximation with uniform priors up to the configured
-bounds, the two angles included), which gives calibrated probabilities and penalises a parameter the data
-do not need. Fit quality is reported as its own figures: the fraction of the signal energy above noise the
-fit explains, and the goodness-of-fit p-value at the trusted model error. The detection limit of a
+The models are compared by their evidence (uniform priors up to the configured bounds, the two angles
+included), which gives calibrated probabilities and penalises a parameter the data do not need. The linear
+parameters (offset, angle, unbalance) are integrated exactly over their prior box, per eigen-direction, so
+no parameter's Occam factor exceeds its prior volume and one the record cannot see costs and gains nothing;
+the angles take the same integral on the curvature of their profile likelihood. A parameter estimated far
+beyond its prior bound (an unbalance above `max_unbalance_kg_m`) pays the likelihood's tail there. Fit
+quality is reported as its own figures: the fraction of the signal energy above noise the fit explains,
+and the goodness-of-fit p-value at the trusted model error. The detection limit of a
 component is the size that would move the fit by ``detection_sigma`` standard deviations once the other
 parameters have absorbed what they can.
 """
@@ -37,11 +42,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from scipy.special import chdtrc
+from scipy.special import chdtrc, log_ndtr
 
 from diagnostics.bases import BASIS_ANGLE_ONLY, BASIS_ANGLE_WITH_OFFSET, BASIS_OFFSET, Bases
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
-from diagnostics.library import CONDITIONS
+from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS
 from diagnostics.machine import MachineContext
 from diagnostics.observations import Observations, build_observations
 from diagnostics.orders import OrderSpectrum
@@ -80,6 +85,11 @@ class ConditionFit:
     """The same for the static part (order 0)."""
     sigma: np.ndarray
     """Final standard deviation per row (per real component)."""
+    mirror_delta_chi2: float = math.inf
+    """Without a keyphasor, chi-square of the mirrored mode (direction + pi with the start phase + pi, which
+    leaves every odd order as it is and negates the even ones and the static shift) less the best fit's:
+    small when the record cannot tell the misalignment's direction from its opposite. inf with a keyphasor
+    or for a condition without misalignment."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +106,8 @@ class FitResult:
     mismatch of `model_tolerance` of its prediction (1 if there is no signal)."""
     explained_fraction_strict: float
     """The same with no line forgiven anything."""
+    explained_fractions: dict[str, float]
+    """`explained_fraction` of every condition's fit (the best one's is the figure above)."""
     detection_offset_m: float
     """Smallest offset the record reveals in any direction."""
     detection_angle_rad: float
@@ -259,10 +271,6 @@ class _ModelError:
     def per_row(self, obs: Observations) -> np.ndarray:
         return np.where(obs.orders == 0, self.static, self.dynamic)
 
-    @property
-    def largest(self) -> float:
-        return max(self.static, self.dynamic)
-
 
 def _model_error(obs: Observations, residual: np.ndarray, prediction: np.ndarray, phase_error: float,
                  config: DiagnosticsConfig) -> _ModelError:
@@ -291,7 +299,6 @@ def _sigma(obs: Observations, prediction: np.ndarray, eps: _ModelError | float, 
 @dataclass(frozen=True)
 class _Solution:
     theta: np.ndarray
-    cov: np.ndarray
     nuisance: np.ndarray
     prediction: np.ndarray
     chi: float
@@ -299,7 +306,7 @@ class _Solution:
 
 def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles,
               bounds: np.ndarray) -> _Solution:
-    """The fit at fixed angles: parameters, their covariance, the nuisance coefficients and the prediction."""
+    """The fit at fixed angles: parameters, the nuisance coefficients and the prediction."""
     n = obs.y.size
     cols = _columns(obs, kinds, np.array([angles.psi]), np.array([angles.tau]))[0, 0] if kinds \
         else np.zeros((n, 0), dtype=complex)
@@ -307,7 +314,6 @@ def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angl
     gram = a.T @ a
     rhs = a.T @ weights.b
     theta = _solve_box(gram, rhs, bounds) if kinds else np.zeros(0)
-    cov = np.linalg.pinv(gram) if kinds else np.zeros((0, 0))
     full = np.concatenate([cols.real, cols.imag], axis=0) * weights.w[:, None] if kinds else np.zeros((2 * n, 0))
     b_full = _real(obs.y) * weights.w
     resid = b_full - full @ theta
@@ -316,35 +322,84 @@ def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angl
     real = fitted / weights.w
     prediction = real[:n] + 1j * real[n:]
     chi = float(np.sum((b_full - fitted) ** 2))
-    return _Solution(theta=theta, cov=cov, nuisance=nuisance, prediction=prediction, chi=chi)
+    return _Solution(theta=theta, nuisance=nuisance, prediction=prediction, chi=chi)
 
 
-def _laplace(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
-             phase_known: bool) -> tuple[np.ndarray, float, float]:
-    """Covariance of (misalignment parameters, psi[, tau]) from the Jacobian of the whitened fit (Gauss-Newton,
-    the nuisance projected out), with the uniform priors of the angles as a Gaussian of their width; and the
-    log evidence factor of the angles: log of sqrt(det(2 pi cov_angles | params)) over their prior volume."""
-    psi, tau = np.array([angles.psi]), np.array([angles.tau])
-    phase = np.exp(1j * obs.orders * angles.tau)
-    cols = _columns(obs, kinds, psi, tau)[0, 0]  # (n, m)
-    d_psi = np.stack([obs.directional[k].derivative(psi)[0] for k in kinds], axis=-1) * phase[:, None]
-    derived = [d_psi @ theta]
-    ranges = [math.pi]
-    if not phase_known:
-        derived.append((1j * obs.orders[:, None] * cols) @ theta)
-        ranges.append(2 * math.pi)
-    jac = np.concatenate([cols, np.stack(derived, axis=1)], axis=1)
-    a = _projected(weights, jac)
+def _log_box_factor(curvature: np.ndarray, estimate: np.ndarray, half_width: np.ndarray | float) -> float:
+    """Sum over independent directions of log (1 / 2h) int_{-h}^{h} exp(-g (t - c)^2 / 2) dt: the exact Occam
+    factor of a linear parameter (curvature g of the chi-square, unconstrained estimate c) under a uniform
+    prior on [-h, h], relative to the likelihood at c. Never above 0 (the posterior cannot be wider than the
+    prior) and 0 for a direction the data do not constrain (g = 0), where the Laplace form sqrt(2 pi / g) / 2h
+    would be unbounded."""
+    g = np.maximum(np.asarray(curvature, dtype=float), 0.0)
+    c = np.asarray(estimate, dtype=float)
+    h = np.broadcast_to(np.asarray(half_width, dtype=float), g.shape)
+    seen = g * h**2 > 1e-24
+    if not np.any(seen):
+        return 0.0
+    g, c, h = g[seen], c[seen], h[seen]
+    s = 1.0 / np.sqrt(g)
+    lo, hi = (-h - c) / s, (h - c) / s
+    flip = lo > 0  # both limits in the upper tail: use the mirrored (lower) tail, where log_ndtr is accurate
+    lo, hi = np.where(flip, -hi, lo), np.where(flip, -lo, hi)
+    log_hi, log_lo = log_ndtr(hi), log_ndtr(lo)
+    log_mass = log_hi + np.log(-np.expm1(np.minimum(log_lo - log_hi, -1e-300)))
+    return float(np.sum(0.5 * np.log(2 * math.pi) + np.log(s) - np.log(2 * h) + log_mass))
+
+
+@dataclass(frozen=True)
+class _Occam:
+    """The evidence's parameter factors of one condition at its best angles (logs, relative to the likelihood
+    at the unconstrained optimum of the linear parameters), and what the reported spreads need."""
+
+    params: float
+    """The misalignment parameters' factor (uniform priors on +-bounds)."""
+    angles: float
+    """The angles' factor (uniform on their ranges), on the profile likelihood of the angles."""
+    chi_drop: float
+    """chi-square at the box-constrained optimum less the unconstrained one (>= 0)."""
+    cov: np.ndarray
+    """Joint covariance of (params, psi[, tau]), the angles' priors as Gaussians of their width."""
+    direction_sigma: float
+
+
+def _occam(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
+           bounds: np.ndarray, phase_known: bool) -> _Occam:
+    """Occam factors of the misalignment parameters and the angles, from the Jacobian of the whitened fit
+    (Gauss-Newton, the nuisance projected out). The parameters are linear: their factor is the exact
+    integral of the Gaussian likelihood over the prior box, per eigen-direction of the Gram matrix in
+    prior-scaled units (exact for one parameter; for two, the box's projection on each eigen-direction is
+    taken as its side). The angles' factor is the same integral on the curvature of their profile likelihood
+    (the Schur complement of the information), centred at the optimum."""
     m = len(kinds)
+    a = _jacobian(obs, weights, kinds, angles, theta, phase_known)
     info = a.T @ a
+    ranges = np.array([math.pi] + ([] if phase_known else [2 * math.pi]))
+    gram, cross, angular = info[:m, :m], info[:m, m:], info[m:, m:]
+    rhs = a[:, :m].T @ weights.b
+    unconstrained = np.linalg.pinv(gram) @ rhs
+    step = theta - unconstrained
+    chi_drop = max(float(step @ gram @ step), 0.0)
+    scale = 2 * bounds  # parameters in units of their prior's width: the prior is the unit box
+    curvature, vectors = np.linalg.eigh(gram * np.outer(scale, scale))
+    params = _log_box_factor(curvature, vectors.T @ (unconstrained / scale), 0.5)
+    schur = angular - cross.T @ np.linalg.pinv(gram) @ cross
+    curvature_a, _ = np.linalg.eigh(schur * np.outer(ranges, ranges))
+    angles_factor = _log_box_factor(curvature_a, np.zeros_like(curvature_a), 0.5)
     prior = np.zeros(info.shape[0])
-    prior[m:] = [12.0 / r**2 for r in ranges]  # a uniform prior of width r has variance r^2 / 12
+    prior[m:] = 12.0 / ranges**2  # a uniform prior of width r has variance r^2 / 12
     cov = np.linalg.pinv(info + np.diag(prior))
-    # det of the joint covariance = det(params | angles) x det(marginal of the angles): the first is the linear
-    # fit's own (in the caller), the second is the angles' factor
-    _, logdet = np.linalg.slogdet(2 * math.pi * cov[m:, m:])
-    occam = 0.5 * logdet - sum(math.log(r) for r in ranges)
-    return cov, min(occam, 0.0), math.sqrt(max(cov[m, m], 0.0))
+    return _Occam(params=params, angles=angles_factor, chi_drop=chi_drop, cov=cov,
+                  direction_sigma=math.sqrt(max(cov[m, m], 0.0)))
+
+
+def _nuisance_occam(weights: _Weights, nuisance: np.ndarray, config: DiagnosticsConfig) -> float:
+    """Occam factor of the unbalance (a uniform prior on a disc of radius `max_unbalance_kg_m` per disc, taken
+    as a square of the same area on each identifiable real direction)."""
+    if not weights.nuisance_sv.size:
+        return 0.0
+    half_width = 0.5 * math.sqrt(math.pi) * config.max_unbalance_kg_m
+    return _log_box_factor(weights.nuisance_sv**2, nuisance / weights.nuisance_sv, half_width)
 
 
 def _jacobian(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
@@ -388,6 +443,23 @@ def _gauss_newton(obs: Observations, weights: _Weights, kinds: tuple[str, ...], 
     return angles
 
 
+def _systematic(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
+                eps: _ModelError, config: DiagnosticsConfig) -> np.ndarray:
+    """Systematic spread of each misalignment parameter, beside the statistical one: a model error is a scale
+    on the predicted lines, so the static rows' error (eps.static) shifts a parameter by eps.static times the
+    share of it that the static rows determine, the dynamic rows' likewise (the two shares sum to the
+    parameter; the two errors are independent physics, so they add in quadrature), and the rig's scale
+    (`rig_scale_uncertainty`) moves the whole of it."""
+    cols = _columns(obs, kinds, np.array([angles.psi]), np.array([angles.tau]))[0, 0]
+    a = _projected(weights, cols)
+    whitened = np.concatenate([cols.real, cols.imag], axis=0) * weights.w[:, None] @ theta
+    static = np.concatenate([obs.orders == 0, obs.orders == 0])
+    solve = np.linalg.pinv(a.T @ a) @ a.T
+    shares = [solve @ np.where(rows, whitened, 0.0) for rows in (static, ~static)]
+    return np.sqrt((eps.static * shares[0]) ** 2 + (eps.dynamic * shares[1]) ** 2
+                   + (config.rig_scale_uncertainty * theta) ** 2)
+
+
 def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_known: bool,
          phase_error: float) -> ConditionFit:
     kinds = MODELS[condition]
@@ -404,24 +476,25 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
         angles = _search(obs, weights, kinds, bounds, phase_known, config, angles)
         angles = _gauss_newton(obs, weights, kinds, angles, bounds, phase_known)
     sol = _solve_at(obs, weights, kinds, angles, bounds)
+    mirror_delta = math.inf
+    if kinds and not phase_known:
+        mirror = _gauss_newton(obs, weights, kinds, _Angles(angles.psi, angles.tau + math.pi), bounds, phase_known)
+        mirror_chi, _ = _profile(obs, weights, kinds, np.array([mirror.psi]), np.array([mirror.tau]), bounds)
+        mirror_delta = max(float(mirror_chi[0, 0]) - sol.chi, 0.0)
     comps = obs.components
     log_z = -0.5 * sol.chi - float(np.sum(comps * np.log(sigma)))
     direction_sigma = math.inf
     cov = np.zeros((len(kinds), len(kinds)))
     if kinds:
-        cov, occam, direction_sigma = _laplace(obs, weights, kinds, angles, sol.theta, phase_known)
-        _, logdet = np.linalg.slogdet(sol.cov)
-        log_z += 0.5 * len(kinds) * math.log(2 * math.pi) + 0.5 * logdet - float(np.sum(np.log(2 * bounds)))
-        log_z += occam
+        occam = _occam(obs, weights, kinds, angles, sol.theta, bounds, phase_known)
+        cov, direction_sigma = occam.cov, occam.direction_sigma
+        log_z += 0.5 * occam.chi_drop + occam.params + occam.angles
+    log_z += _nuisance_occam(weights, sol.nuisance, config)
     r = weights.nuisance_sv.size
-    if r:
-        log_z += 0.5 * r * math.log(2 * math.pi) - float(np.sum(np.log(weights.nuisance_sv)))
-        log_z -= 0.5 * r * math.log(math.pi * config.max_unbalance_kg_m**2)
     turns = math.floor(angles.psi / math.pi)  # psi back into [0, pi): the response to psi + pi is the negative
     values = dict(zip(kinds, sol.theta * (-1.0) ** turns, strict=True))
-    # the model error is systematic: it scales a magnitude as a whole, beside the statistical spread
-    spreads = {k: math.hypot(math.sqrt(max(cov[i, i], 0.0)), eps.largest * abs(values[k]))
-               for i, k in enumerate(kinds)}
+    systematic = _systematic(obs, weights, kinds, angles, sol.theta, eps, config) if kinds else np.zeros(0)
+    spreads = {k: math.hypot(math.sqrt(max(cov[i, i], 0.0)), float(systematic[i])) for i, k in enumerate(kinds)}
     angle_kind = BASIS_ANGLE_ONLY if BASIS_ANGLE_ONLY in kinds else BASIS_ANGLE_WITH_OFFSET
     n_params = len(kinds) + r + (1 if kinds else 0) + (0 if phase_known or not kinds else 1)
     dof = max(int(np.sum(comps)) - n_params, 1)
@@ -431,32 +504,66 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
         angle_sigma_rad=spreads.get(angle_kind, 0.0), direction_rad=angles.psi - turns * math.pi,
         direction_sigma_rad=direction_sigma, chi2=sol.chi, dof=dof, log_evidence=log_z,
         start_phase_rad=angles.tau, prediction=sol.prediction, model_error=eps.dynamic,
-        model_error_static=eps.static, sigma=sigma)
+        model_error_static=eps.static, sigma=sigma, mirror_delta_chi2=mirror_delta)
 
 
 # --- fit quality and detection limits
 
-def _quality(obs: Observations, fit: ConditionFit, phase_error: float, config: DiagnosticsConfig
-             ) -> tuple[float, float, float]:
-    """(explained fraction, strict explained fraction, p-value at the trusted model error) of a fit.
+def _floors(obs: Observations, config: DiagnosticsConfig) -> np.ndarray:
+    """Per row, the absolute model-error floor of its kind (`floor_lateral_m`, `floor_torsional_rad`)."""
+    return np.where(obs.torsional, config.floor_torsional_rad, config.floor_lateral_m)
 
-    Both fractions are of the record's signal energy above noise. The strict one counts every residual; the
-    other forgives each line a mismatch up to `model_tolerance` of its prediction (a rig model of a real machine
-    gets a line's size right to about that), so that it measures what the model leaves unexplained, not how
-    well the rig is known: a line the model does not predict at all stays wholly unexplained.
+
+def _measurement_noise(obs: Observations, config: DiagnosticsConfig) -> np.ndarray:
+    """Per row, the standard deviation (per real component) of what is random in an observation: the order's
+    noise and, for order 0, the gap's uncertainty; the observation's sigma less its model-error floor. A
+    noise-free channel keeps the ~100 dB resolution `observations` gives it."""
+    variance = obs.noise**2 - _floors(obs, config) ** 2
+    _, channel = np.unique([name for name, _ in obs.rows], return_inverse=True)
+    largest = np.zeros(int(channel.max(initial=-1)) + 1)
+    np.maximum.at(largest, channel, np.where(obs.orders > 0, np.abs(obs.y), 0.0))
+    resolution = 1e-5 * largest[channel] + 1e-18
+    return np.sqrt(np.maximum(variance, resolution**2))
+
+
+def _quality(obs: Observations, fit: ConditionFit, measurement: np.ndarray, phase_error: float,
+             config: DiagnosticsConfig) -> tuple[float, float, float]:
+    """(explained fraction, strict explained fraction, p-value at the trusted model error) of a fit, given the
+    rows' measurement noise (`_measurement_noise`).
+
+    Both fractions are of the record's signal energy above noise, whitened as the fit weighs it (noise and
+    floors). The energy pure noise would contribute is what the measurement noise gives at that weighting,
+    not one unit per component: the floors make a whitened noise component much smaller than one. Below 5
+    standard deviations of that noise energy (and 25) there is no signal to explain (fraction 1). The
+    strict fraction counts every residual; the other forgives each line a mismatch up to `model_tolerance`
+    of its prediction (a rig model of a real machine gets a line's size right to about that), so that it
+    measures what the model leaves unexplained, not how well the rig is known: a line the model does not
+    predict at all stays wholly unexplained.
+
+    The p-value tests the residual against the measurement noise, the keyphasor's timing and the trusted
+    model error once each line is forgiven its model-error floor (lines of that size are never evidence
+    against the model): under the model, that statistic is at most chi-square with the fit's degrees of
+    freedom, so the p-value is conservative.
     """
     comps = obs.components
-    signal = float(np.sum(np.abs(obs.y) ** 2 / obs.noise**2) - np.sum(comps))
+    share = measurement**2 / obs.noise**2  # per real component, E[|noise|^2 / sigma^2]
+    noise_share = float(np.sum(comps * share))
+    # signal counts above 5 standard deviations of the noise energy's own fluctuation (and at least 25)
+    no_signal = max(25.0, 5.0 * math.sqrt(2.0 * float(np.sum(comps * share**2))))
+    signal = float(np.sum(np.abs(obs.y) ** 2 / obs.noise**2)) - noise_share
     residual = obs.y - fit.prediction
     size = np.abs(residual)
     forgiven = np.maximum(size - config.model_tolerance * np.abs(fit.prediction), 0.0)
+    left_noise = noise_share * fit.dof / float(np.sum(comps))  # what the fit's residual keeps of the noise
 
     def fraction(r: np.ndarray) -> float:
-        unexplained = float(np.sum(r**2 / obs.noise**2) - fit.dof)
-        return 1.0 if signal <= 25.0 else float(np.clip(1.0 - max(unexplained, 0.0) / signal, 0.0, 1.0))
+        unexplained = float(np.sum(r**2 / obs.noise**2)) - left_noise
+        return 1.0 if signal <= no_signal else float(np.clip(1.0 - max(unexplained, 0.0) / signal, 0.0, 1.0))
 
-    trusted = _sigma(obs, fit.prediction, config.model_error, phase_error)
-    chi = float(np.sum(size**2 / trusted**2))
+    scale, timing = _variance_scale(obs, fit.prediction, phase_error)
+    trusted = measurement**2 + timing + config.model_error**2 * scale
+    beyond_floor = np.maximum(size - _floors(obs, config), 0.0)
+    chi = float(np.sum(beyond_floor**2 / trusted))
     return fraction(forgiven), fraction(size), float(chdtrc(fit.dof, chi))
 
 
@@ -488,9 +595,11 @@ def fit_conditions(spectra: Sequence[OrderSpectrum], bases: Bases, *, phase_know
     weights /= weights.sum()
     probabilities = {c: float(w) for c, w in zip(CONDITIONS, weights, strict=True)}
     best = CONDITIONS[int(np.argmax(log_z))]
-    explained, strict, p_value = _quality(obs, fits[best], phase_error, config)
-    misaligned = max(("parallel_misalignment", "angular_misalignment", "combined_misalignment"),
-                     key=lambda c: fits[c].log_evidence)
+    measurement = _measurement_noise(obs, config)
+    explained, strict, p_value = _quality(obs, fits[best], measurement, phase_error, config)
+    fractions = {c: explained if c == best else _quality(obs, fits[c], measurement, phase_error, config)[0]
+                 for c in CONDITIONS}
+    misaligned = max(MISALIGNED_CONDITIONS, key=lambda c: fits[c].log_evidence)
     reference = fits[best] if MODELS[best] else fits[misaligned]
     sigma = fits[best].sigma
     psi_grid = np.arange(config.direction_steps) * math.pi / config.direction_steps
@@ -501,7 +610,7 @@ def fit_conditions(spectra: Sequence[OrderSpectrum], bases: Bases, *, phase_know
     offset_fit = _detection_limit(obs, sigma, BASIS_OFFSET, (BASIS_ANGLE_WITH_OFFSET,), psi, tau, config)[0]
     angle_fit = _detection_limit(obs, sigma, BASIS_ANGLE_ONLY, (), psi, tau, config)[0]
     return FitResult(fits=fits, probabilities=probabilities, best=best, p_value=p_value, explained_fraction=explained,
-                     explained_fraction_strict=strict,
+                     explained_fraction_strict=strict, explained_fractions=fractions,
                      detection_offset_m=float(np.max(offset_any)), detection_angle_rad=float(np.max(angle_any)),
                      detection_offset_at_fit_m=float(offset_fit), detection_angle_at_fit_rad=float(angle_fit),
                      observations=obs)

@@ -7,8 +7,9 @@ cannot answer -> the verdict.
 
 Which tier answers, and why, is part of every diagnosis (``method``, ``tier_reason``):
 
-- ``model``: the rig model's best fit explains at least `min_explained_fraction` of the record's signal
-  energy above noise and leaves no misalignment indicator mostly unexplained. Its probabilities are the
+- ``model``: a plausible fit of the rig model (the best, or one of at least `plausible_probability`)
+  explains at least `min_explained_fraction` of the record's signal energy above noise, and the best
+  leaves no misalignment indicator mostly unexplained. Its probabilities are the
   models' posterior; offset and angle come with 95 % intervals. Where the rules disagree with it, the
   confidence is lowered and a warning says which rule.
 - ``model-free``: no rig model, a speed outside the library, or a model that leaves the record unexplained;
@@ -28,7 +29,7 @@ from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
 from diagnostics.errors import DiagnosticsError
 from diagnostics.evidence import EvidenceItem, Severity, collect_evidence
 from diagnostics.fit import ConditionFit, FitResult, fit_conditions
-from diagnostics.library import CONDITIONS
+from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS
 from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum, order_analysis
 from diagnostics.records import Record
@@ -38,7 +39,6 @@ from diagnostics.speed import ShaftAngle, shaft_angle
 __all__ = ["DIAGNOSIS_SCHEMA", "METHODS", "BasesProvider", "Diagnosis", "Interval", "diagnose"]
 
 DIAGNOSIS_SCHEMA = "couplingdx.diagnosis/1"
-MISALIGNED = ("parallel_misalignment", "angular_misalignment", "combined_misalignment")
 METHODS = ("model", "model-free")
 DISAGREEMENT_FACTOR = 0.7
 
@@ -91,6 +91,9 @@ class Diagnosis:
     warnings: tuple[str, ...]
     library: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
+    direction_modulo_rad: float = 2 * math.pi
+    """The direction is known modulo this: 2 pi, or pi (only the axis) when a record without a keyphasor
+    cannot tell the direction from its opposite."""
 
     def to_dict(self) -> dict[str, Any]:
         """The ``couplingdx.diagnosis/1`` document."""
@@ -123,7 +126,8 @@ class Diagnosis:
             "offset_m": self.offset_m.to_dict(),
             "angle_rad": self.angle_rad.to_dict(),
             "direction_rad": None if self.direction_rad is None else
-            {"estimate": self.direction_rad, "sigma": _finite(self.direction_sigma_rad or math.inf)},
+            {"estimate": self.direction_rad, "sigma": _finite(self.direction_sigma_rad or math.inf),
+             "modulo_rad": self.direction_modulo_rad},
             "detection_limit": {"offset_m": _finite(self.detection_offset_m),
                                 "angle_rad": _finite(self.detection_angle_rad)},
             "severity": {"zone": self.severity.zone, "channel": self.severity.channel,
@@ -242,12 +246,13 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
     if fit is not None:
         _fit_warnings(fit, config, warnings)
     if adequate and fit is not None:
-        verdict = _model_verdict(fit, rules, evidence, config, warnings)
+        verdict = _model_verdict(fit, rules, evidence, config, warnings, model_reason)
     else:
         verdict = _rules_verdict(rules, model_reason, warnings)
     condition, confidence, probabilities, method, reason, chosen = verdict
     offset = angle_est = NO_INTERVAL
     direction = direction_sigma = None
+    modulo = 2 * math.pi
     detect_a = fit.detection_offset_m if fit is not None else math.inf
     detect_phi = fit.detection_angle_rad if fit is not None else math.inf
     if method == "model" and chosen is not None and fit is not None:
@@ -255,13 +260,13 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
                            condition in ("parallel_misalignment", "combined_misalignment"), detect_a)
         angle_est = _interval(abs(chosen.angle_rad), chosen.angle_sigma_rad,
                               condition in ("angular_misalignment", "combined_misalignment"), detect_phi)
-        if condition in MISALIGNED:
-            direction, direction_sigma = _direction(chosen, condition, machine)
+        if condition in MISALIGNED_CONDITIONS:
+            direction, direction_sigma, modulo = _direction(chosen, condition, machine, config, warnings)
         if condition in ("healthy", "unbalance"):
             warnings.append(f"no misalignment detected: this record would reveal an offset above "
                             f"{_text(detect_a, 1e3, 'mm')} or an angle above {_text(detect_phi, 1e3, 'mrad')} "
                             "in any direction")
-    elif method == "model-free" and condition in MISALIGNED:
+    elif method == "model-free" and condition in MISALIGNED_CONDITIONS:
         warnings.append("model-free verdict: no magnitude is given (only a model backs one)")
     return Diagnosis(
         machine_id=record.machine_id, condition=condition, confidence=confidence, probabilities=probabilities,
@@ -269,6 +274,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         direction_rad=direction, direction_sigma_rad=direction_sigma, detection_offset_m=detect_a,
         detection_angle_rad=detect_phi, severity=severity, evidence=tuple(evidence), spectra=spectra, fit=fit,
         warnings=tuple(warnings), library=library or {}, wall_s=time.perf_counter() - started,
+        direction_modulo_rad=modulo,
     )
 
 
@@ -278,14 +284,19 @@ def _adequacy(fit: FitResult | None, spectra: tuple[OrderSpectrum, ...], machine
     if fit is None:
         return False, reason
     best = fit.fits[fit.best]
-    if fit.explained_fraction < config.min_explained_fraction:
+    plausible = [c for c in CONDITIONS if fit.probabilities[c] >= config.plausible_probability] or [fit.best]
+    explaining = max(plausible, key=fit.explained_fractions.__getitem__)
+    explained = fit.explained_fractions[explaining]
+    if explained < config.min_explained_fraction:
         return False, (f"the rig model's best fit ({fit.best}) explains {100 * fit.explained_fraction:.0f} % of the "
-                       f"record's signal above noise (less than {100 * config.min_explained_fraction:.0f} %)")
+                       f"record's signal above noise, and no plausible fit more than {100 * explained:.0f} % "
+                       f"(less than {100 * config.min_explained_fraction:.0f} %)")
     left = unexplained_indicators(spectra, fit.rows, best.prediction, machine, config)
     if left:
         return False, "the rig model leaves misalignment indicators unexplained: " + "; ".join(left)
-    return True, (f"the rig model's best fit explains {100 * fit.explained_fraction:.0f} % of the record's signal "
-                  "above noise")
+    which = ("best fit" if explaining == fit.best
+             else f"{explaining} fit (probability {fit.probabilities[explaining]:.2f})")
+    return True, f"the rig model's {which} explains {100 * explained:.0f} % of the record's signal above noise"
 
 
 def _fit_warnings(fit: FitResult, config: DiagnosticsConfig, warnings: list[str]) -> None:
@@ -308,20 +319,18 @@ Verdict = tuple[str, float, dict[str, float], str, str, ConditionFit | None]
 
 
 def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceItem], config: DiagnosticsConfig,
-                   warnings: list[str]) -> Verdict:
+                   warnings: list[str], reason: str) -> Verdict:
     probabilities = dict(fit.probabilities)
     probabilities["unknown"] = 0.0
     _fold_unobservable(probabilities, fit, config, warnings)
     condition = max(CONDITIONS, key=probabilities.__getitem__)
     gated, demoted = _gate(condition, fit, probabilities)
-    if demoted:
+    if demoted:  # the fallback keeps its own probability: the suspected class's mass stays where it is
         warnings.append(demoted)
-        probabilities[gated] += probabilities[condition]  # the undetectable class's mass is the fallback's
-        probabilities[condition] = 0.0
         condition = gated
     confidence = probabilities[condition]
-    model_misaligned = condition in MISALIGNED
-    rules_misaligned = rules.condition in MISALIGNED
+    model_misaligned = condition in MISALIGNED_CONDITIONS
+    rules_misaligned = rules.condition in MISALIGNED_CONDITIONS
     if rules_misaligned != model_misaligned:
         confidence *= DISAGREEMENT_FACTOR
         fired = sorted({e.rule for e in evidence if e.supports == "misalignment"})
@@ -330,35 +339,30 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
             + (f"rules {', '.join(fired)} suggest misalignment" if rules_misaligned
                else "no rule fires although the model finds misalignment")
             + f"; confidence lowered by {DISAGREEMENT_FACTOR:g}x")
-    reason = (f"the rig model's best fit explains {100 * fit.explained_fraction:.0f} % of the record's signal above "
-              "noise")
     return condition, confidence, probabilities, "model", reason, fit.fits.get(condition)
 
 
 def _fold_unobservable(probabilities: dict[str, float], fit: FitResult, config: DiagnosticsConfig,
                        warnings: list[str]) -> None:
-    """Count a class whose component this layout cannot see at any plausible size (a detection limit beyond the
-    prior's bound) with the simpler class: the record says nothing for or against it."""
+    """A class whose component this layout cannot see at any plausible size (a detection limit beyond the
+    prior's bound) is not reported: the record says nothing for or against it. Its probability is counted
+    as unknown, not given to the simpler class, whose confidence would otherwise claim the absence of what
+    the layout cannot see."""
     blind = {"offset": fit.detection_offset_m > config.max_offset_m,
              "angle": fit.detection_angle_rad > config.max_angle_rad}
     if not any(blind.values()):
         return
-    simple = max(("healthy", "unbalance"), key=probabilities.__getitem__)
-    fold = {"parallel_misalignment": simple if blind["offset"] else None,
-            "angular_misalignment": simple if blind["angle"] else None,
-            "combined_misalignment": (simple if blind["offset"] and blind["angle"] else
-                                      "angular_misalignment" if blind["offset"] else
-                                      "parallel_misalignment" if blind["angle"] else None)}
-    for condition in ("combined_misalignment", "parallel_misalignment", "angular_misalignment"):
-        target = fold[condition]
-        if target is not None:
-            probabilities[target] += probabilities[condition]
+    unseen = {"parallel_misalignment": blind["offset"], "angular_misalignment": blind["angle"],
+              "combined_misalignment": blind["offset"] or blind["angle"]}
+    for condition, hidden in unseen.items():
+        if hidden:
+            probabilities["unknown"] += probabilities[condition]
             probabilities[condition] = 0.0
     parts = [f"an {name} (detection limit {_text(limit, 1e3, unit)})" for name, limit, unit, on in (
         ("offset", fit.detection_offset_m, "mm", blind["offset"]), ("angle", fit.detection_angle_rad, "mrad",
                                                                     blind["angle"])) if on]
     warnings.append(f"this layout cannot see {' or '.join(parts)} at any plausible size: the classes that need one "
-                    "are counted with the simpler class")
+                    "are not reported and their probability is counted as unknown")
 
 
 def _rules_verdict(rules: RuleVerdict, model_reason: str, warnings: list[str]) -> Verdict:
@@ -374,19 +378,41 @@ def _rules_verdict(rules: RuleVerdict, model_reason: str, warnings: list[str]) -
     return rules.condition, rules.confidence, probabilities, "model-free", f"{model_reason}; {rules.reason}", None
 
 
-def _direction(fit: ConditionFit, condition: str, machine: MachineContext) -> tuple[float, float]:
-    """Direction of the misalignment (fixed frame, from vertical towards horizontal) in [0, 2 pi)."""
+def _direction(fit: ConditionFit, condition: str, machine: MachineContext, config: DiagnosticsConfig,
+               warnings: list[str]) -> tuple[float | None, float | None, float]:
+    """Direction of the misalignment (fixed frame, from vertical towards horizontal) in [0, 2 pi), its sigma and
+    the modulo it is known to: pi (the axis, in [0, pi)) when the mirrored mode of a record without a
+    keyphasor fits within `direction_ambiguity_chi2`. The angle's sign relative to the offset is the same in
+    both modes, so it is kept either way. None when the record does not determine even the axis (its 95 %
+    interval spans the half-turn: torsional sensors alone without a keyphasor, whose phases turn with the
+    direction as with a start phase)."""
+    if not math.isfinite(fit.direction_sigma_rad) or 1.96 * fit.direction_sigma_rad >= math.pi / 2:
+        warnings.append(f"the misalignment's direction is not determined by this record (its 95 % interval, "
+                        f"+-{math.degrees(1.96 * fit.direction_sigma_rad):.0f} deg, spans the half-turn): "
+                        "not reported")
+        return None, None, 2 * math.pi
     lead = fit.offset_m if condition != "angular_misalignment" else fit.angle_rad
     psi = fit.direction_rad + (math.pi if lead < 0 else 0.0)
     if machine.mirrored:
         psi = -psi
-    return psi % (2 * math.pi), fit.direction_sigma_rad
+    if fit.mirror_delta_chi2 >= config.direction_ambiguity_chi2:
+        return psi % (2 * math.pi), fit.direction_sigma_rad, 2 * math.pi
+    relative = ""
+    if condition == "combined_misalignment" and fit.offset_m and fit.angle_rad:
+        relative = ("; the angle's sign relative to the offset is known: "
+                    + ("the same" if (fit.offset_m > 0) == (fit.angle_rad > 0) else "opposite"))
+    warnings.append(f"no keyphasor: the misalignment's direction cannot be told from its opposite (the mirrored "
+                    f"mode, direction and start phase + 180 deg, fits within chi2 {fit.mirror_delta_chi2:.2g} < "
+                    f"{config.direction_ambiguity_chi2:g}); only its axis, {math.degrees(psi % math.pi):.0f} deg "
+                    f"modulo 180 deg, is reported{relative}")
+    return psi % math.pi, fit.direction_sigma_rad, math.pi
 
 
 def _gate(condition: str, fit: FitResult, probabilities: dict[str, float]) -> tuple[str, str]:
-    """Report a misalignment component only above its detection limit; else fall back to a simpler class."""
+    """Report a misalignment component only above its detection limit; else fall back to the likeliest simpler
+    class, which keeps its own probability (the warning says what is suspected and how likely it is)."""
     chosen = fit.fits.get(condition)
-    if chosen is None or condition not in MISALIGNED:
+    if chosen is None or condition not in MISALIGNED_CONDITIONS:
         return condition, ""
     offset_ok = abs(chosen.offset_m) >= fit.detection_offset_at_fit_m
     angle_ok = abs(chosen.angle_rad) >= fit.detection_angle_at_fit_rad
@@ -402,8 +428,10 @@ def _gate(condition: str, fit: FitResult, probabilities: dict[str, float]) -> tu
     fallback = max(allowed, key=probabilities.__getitem__)
     parts = [name for name, ok, need in (("offset", offset_ok, needs[0]), ("angle", angle_ok, needs[1]))
              if need and not ok]
-    return fallback, (f"the best fit ({condition}) needs a {' and an '.join(parts)} below this record's detection "
-                      f"limit: not detectable, reported as {fallback}")
+    return fallback, (f"{condition} suspected, below the detection limit: the best fit (probability "
+                      f"{probabilities[condition]:.2f}) needs {' and '.join(f'an {p}' for p in parts)} below this "
+                      f"record's detection limit; reported as {fallback} with its own probability "
+                      f"({probabilities[fallback]:.2f})")
 
 
 def _text(value: float, scale: float, unit: str) -> str:

@@ -5,9 +5,11 @@ the features by the rules a vibration analyst applies (ISO 13373-3 and common pr
 `diagnostics.evidence`):
 
 - misalignment, when a misalignment indicator fires: a lateral 2X of at least half the 1X near a coupling
-  or dominant torsional odd orders (both pointing at a parallel offset), a centreline shift against the
-  reference gap near the coupling (an angle), or a 2X/1X indicator with the phase opposed across the
-  coupling (an angle as well); indicators of both kinds make it combined;
+  (common practice), or with it the radial 1X/2X phase opposed across the coupling (common practice: a
+  parallel offset; axial phase opposed would be an angle, but records here have no axial probes), or
+  dominant torsional odd orders (the paper's model's signature of an offset), or a centreline shift against
+  the reference gap near the coupling (the paper's model's signature of an angle); indicators of both
+  kinds make it combined;
 - unbalance, when a steady 1X carries most of the significant line energy of the lateral probes;
 - healthy, when no line stands above the noise;
 - unknown otherwise: the record has significant content none of these rules covers.
@@ -21,21 +23,22 @@ whose fit leaves a misalignment indicator mostly (over half) unexplained hands o
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
-from diagnostics.evidence import EvidenceItem, line_noise, near_coupling, significant
+from diagnostics.evidence import TORSIONAL_ODD, EvidenceItem, line_noise, near_coupling, significant, torsional_orders
 from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum
 
 __all__ = ["RuleVerdict", "model_free_verdict", "unexplained_indicators"]
 
 PARALLEL_RULES = ("lateral_2x_1x", "torsional_odd_orders")
+"""Indicators of an offset: the classic lateral 2X/1X, and the paper's model's torsional odd orders."""
 ANGULAR_RULES = ("centreline_shift",)
+"""Indicators of an angle: the paper's model's centreline shift (its angular damper loaded by the angle)."""
 
 
 @dataclass(frozen=True)
@@ -55,8 +58,8 @@ def model_free_verdict(spectra: Sequence[OrderSpectrum], evidence: Sequence[Evid
     parallel = sorted(fired & set(PARALLEL_RULES))
     angular = sorted(fired & set(ANGULAR_RULES))
     opposed = any(e.rule == "phase_across_coupling" and "opposed" in e.note for e in evidence)
-    if "lateral_2x_1x" in fired and opposed:
-        angular.append("phase_across_coupling")
+    if "lateral_2x_1x" in fired and opposed:  # radial phase opposed across the coupling: an offset
+        parallel.append("phase_across_coupling")
     indicators = parallel + angular
     if indicators:
         condition = ("combined_misalignment" if parallel and angular else
@@ -106,12 +109,11 @@ def unexplained_indicators(spectra: Sequence[OrderSpectrum], rows: Sequence[tupl
                     and abs(residual) >= config.rule_2x_1x * float(s.amplitude[1])):
                 found.append(f"lateral 2X at {s.channel} ({abs(residual) * 1e6:.3g} um unexplained)")
         elif s.kind == "torsional":
-            odd = [1, 3, 5]
-            measured = s.coefficients[odd]
-            residual = measured - np.array([predicted.get((s.channel, k), 0.0) for k in odd])
-            noise = math.sqrt(sum(line_noise(s, k, config) ** 2 for k in odd))
-            even = float(np.linalg.norm(s.amplitude[[2, 4, 6]]))
-            r, m = float(np.linalg.norm(residual)), float(np.linalg.norm(measured))
-            if r > config.rule_significance * noise and r >= 0.5 * m and m >= config.rule_torsional_odd_even * even:
-                found.append(f"torsional odd orders at {s.channel} ({r * 1e6:.3g} urad unexplained)")
+            measured = torsional_orders(s, config)
+            residual = s.coefficients[list(TORSIONAL_ODD)] - np.array(
+                [predicted.get((s.channel, k), 0.0) for k in TORSIONAL_ODD])
+            left = torsional_orders(s, config, odd_values=residual)
+            if (left.odd > config.rule_significance * left.noise and left.odd >= 0.5 * measured.odd
+                    and measured.odd >= config.rule_torsional_odd_even * measured.even):
+                found.append(f"torsional odd orders at {s.channel} ({left.odd * 1e6:.3g} urad unexplained)")
     return found

@@ -83,7 +83,8 @@ def _spectra(bases, *, offset=0.0, angle=0.0, psi=0.0, tau=0.0, unbalance=(0.0, 
 def _config():
     from diagnostics.config import DiagnosticsConfig
 
-    return DiagnosticsConfig(floor_lateral_m=0.0, floor_torsional_rad=0.0, gap_uncertainty_m=1e-9)
+    return DiagnosticsConfig(floor_lateral_m=0.0, floor_torsional_rad=0.0, gap_uncertainty_m=1e-9,
+                             rig_scale_uncertainty=0.0)  # the bases are the truth here: the pulls test the statistics
 
 
 @pytest.mark.parametrize("phase_known", [True, False])
@@ -139,3 +140,87 @@ def test_the_detection_limit_scales_with_the_noise(bases):
     noisy = fit_conditions(loud, bases, phase_known=True, config=_config())
     assert noisy.detection_offset_m == pytest.approx(3 * quiet.detection_offset_m, rel=0.05)
     assert quiet.detection_offset_at_fit_m <= quiet.detection_offset_m
+
+
+def _scaled(bases, *, unbalance=1.0, misalignment=1.0):
+    """The bases with the unbalance and the misalignment columns scaled: a layout that barely sees one."""
+    factor = np.array([unbalance if n.startswith("unbalance_") else misalignment for n in bases.names])
+    return Bases(speed_hz=bases.speed_hz, channels=bases.channels, orders=bases.orders, names=bases.names,
+                 values=bases.values * factor[:, None, None])
+
+
+@pytest.mark.parametrize(("unbalance", "misalignment"), [(1e-5, 1.0), (1.0, 1e-6), (1e-5, 1e-6)])
+def test_pure_noise_is_no_class_the_layout_barely_sees(bases, unbalance, misalignment):
+    """Pure noise against columns that a prior-sized parameter moves by a fraction of the noise: the evidence
+    (Occam factor at most the prior volume) cannot favour those classes; healthy keeps at least its share."""
+    weak = _scaled(bases, unbalance=unbalance, misalignment=misalignment)
+    for seed in range(4):
+        result = fit_conditions(_spectra(weak, rng=np.random.default_rng(seed)), weak, phase_known=True,
+                                config=_config())
+        others = {c: p for c, p in result.probabilities.items() if c != "healthy"}
+        assert max(others.values()) < 0.8, result.probabilities
+        assert result.probabilities["healthy"] >= 0.5 * max(others.values()), result.probabilities
+        assert all(math.isfinite(f.log_evidence) for f in result.fits.values())
+
+
+def test_a_parameter_the_layout_cannot_see_costs_nothing(bases):
+    """Columns of exactly zero (a singular Gram matrix): the Occam factor is 1, not 0 (log -inf)."""
+    blind = _scaled(bases, misalignment=0.0)
+    result = fit_conditions(_spectra(blind, unbalance=(2e-5, 1e-5)), blind, phase_known=True, config=_config())
+    z = {c: f.log_evidence for c, f in result.fits.items()}
+    assert all(math.isfinite(v) for v in z.values()), z
+    assert z["parallel_misalignment"] == pytest.approx(z["unbalance"], abs=1e-6)
+
+
+FLOOR = 50e-9  # the model-error floor of a lateral line in these tests (20 x the noise)
+
+
+def test_an_unexplained_line_above_the_floors_is_counted_against_the_fit(bases):
+    """A healthy record plus one stray lateral 5X of 10 floors: the only signal is a line no model makes, so the
+    fit explains about none of it. Counting each whitened residual as unit noise when the floors make noise
+    1/20 of a unit would subtract the record's whole row count and call it 'no signal' (explained 1.0)."""
+    from diagnostics.config import DiagnosticsConfig
+
+    config = DiagnosticsConfig(floor_lateral_m=FLOOR, floor_torsional_rad=FLOOR, gap_uncertainty_m=1e-9)
+    spectra = _spectra(bases, rng=np.random.default_rng(3))
+    spectra[0].coefficients[5] += 10 * FLOOR
+    result = fit_conditions(spectra, bases, phase_known=True, config=config)
+    assert result.explained_fraction_strict < 0.2
+    assert result.explained_fraction < 0.2
+
+
+@pytest.mark.parametrize(("stray_floors", "fits"), [(0.5, True), (3.0, False)])
+def test_the_p_value_forgives_the_floor_and_no_more(bases, stray_floors, fits):
+    """A stray line inside the model-error floor is no evidence against the model (p not small); one of 3 floors
+    is 2 floors = 40 noise sigma beyond it (p tiny). Whitening by the floor-inflated sigma would give a
+    chi-square of about 9 over some hundred degrees of freedom: p = 1 for both."""
+    from diagnostics.config import DiagnosticsConfig
+
+    config = DiagnosticsConfig(floor_lateral_m=FLOOR, floor_torsional_rad=FLOOR, gap_uncertainty_m=1e-9)
+    spectra = _spectra(bases, unbalance=(2e-3, 1e-3), rng=np.random.default_rng(4))
+    spectra[0].coefficients[5] += stray_floors * FLOOR
+    result = fit_conditions(spectra, bases, phase_known=True, config=config)
+    assert result.best == "unbalance"
+    assert (result.p_value > 0.01) if fits else (result.p_value < 1e-6)
+
+
+def test_the_rig_scale_uncertainty_widens_the_spreads_in_quadrature(bases):
+    from diagnostics.config import DiagnosticsConfig
+
+    spectra = _spectra(bases, offset=2e-6, angle=3e-6, psi=1.0, unbalance=(1e-5, 0.0))
+    exact = fit_conditions(spectra, bases, phase_known=True, config=_config()).fits["combined_misalignment"]
+    config = DiagnosticsConfig(**{**_config().__dict__, "rig_scale_uncertainty": 0.2})
+    scaled = fit_conditions(spectra, bases, phase_known=True, config=config).fits["combined_misalignment"]
+    systematic = math.hypot(exact.model_error, 0.2) ** 2 - exact.model_error**2
+    assert scaled.offset_sigma_m**2 == pytest.approx(exact.offset_sigma_m**2 + systematic * exact.offset_m**2, rel=1e-6)
+    assert scaled.angle_sigma_rad**2 == pytest.approx(exact.angle_sigma_rad**2 + systematic * exact.angle_rad**2,
+                                                      rel=1e-6)
+
+
+def test_pure_noise_is_no_signal_to_explain(bases):
+    """Without floors the noise energy of ~120 real components fluctuates by sqrt(2 x 120) = 15: a fixed 'no
+    signal' threshold of 25 took one pure-noise record in twenty for signal that the healthy fit leaves wholly
+    unexplained (explained 0, the model tier handing over). Signal counts above 5 sigma of that fluctuation."""
+    fractions = [fit_conditions(_spectra(bases, rng=np.random.default_rng(seed)), bases, phase_known=True,
+                                config=_config()).explained_fraction for seed in range(40)]
+    assert min(fractions) == 1.0, sorted(fractions)[:3]

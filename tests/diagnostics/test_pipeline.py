@@ -304,13 +304,132 @@ def test_a_noise_free_record_keeps_finite_weights(paper_rig, bases):
     assert d.offset_m.estimate == pytest.approx(0.3e-3, rel=0.02)
 
 
-def test_a_demoted_verdict_carries_the_probability_it_takes_over(paper_rig, bases):
-    """Below the detection limit the class falls back, and its confidence is the mass it inherits."""
+def test_a_class_the_layout_cannot_see_lends_its_simpler_class_no_confidence(paper_rig, bases):
+    """A lateral layout cannot see an offset at any plausible size: combined misalignment is reported as the
+    angle it shows, with the angle class's own probability; the combined class's probability (the record cannot
+    tell it from the angle alone) is counted as unknown, not as confidence in 'no offset'."""
     record = _record(paper_rig, _op(offset_m=0.3e-3, angle_rad=3e-3, unbalance=1e-3), layout="lateral")
     d = diagnose(record, bases, machine=_referenced(record))
-    assert any("the best fit (combined_misalignment) needs a offset below" in w or
-               "cannot see an offset" in w and "counted with the simpler class" in w for w in d.warnings)
+    assert any("cannot see an offset" in w and "counted as unknown" in w for w in d.warnings)
     assert d.condition == "angular_misalignment"
+    raw = d.fit.probabilities
     assert d.probabilities["combined_misalignment"] == 0.0
+    assert d.probabilities["unknown"] == pytest.approx(raw["combined_misalignment"] + raw["parallel_misalignment"])
     assert sum(d.probabilities.values()) == pytest.approx(1.0)
-    assert d.confidence == pytest.approx(d.probabilities["angular_misalignment"]) and d.confidence > 0.9
+    assert d.confidence == pytest.approx(raw["angular_misalignment"])
+    assert 0.2 < d.confidence < 0.9  # the record shows an angle; whether there is an offset too it cannot say
+
+
+@pytest.mark.parametrize("layout", ["full", "lateral"])
+def test_intervals_cover_the_truth_on_perturbed_rigs(paper_rig, bases, layout):
+    """Ten rigs whose bearing, coupling and drive constants are each off by up to 15 %: a damper 12 % stiffer
+    scales the angle's centreline shift as a whole and leaves no residual (the inferred model error stays at its
+    1 % floor), so only a stated rig magnitude uncertainty lets the 95 % intervals cover the truth."""
+    from simulator.field import perturbed_rig
+
+    op = _op(offset_m=0.2e-3, angle_rad=4.4e-3, unbalance=0.5e-3)
+    covered = {"offset": 0, "angle": 0}
+    for k in range(10):
+        other, _ = perturbed_rig(paper_rig, np.random.default_rng(100 + k), spread=0.15, drive_spread=1.15)
+        record = _record(other, op, layout=layout, seed=k)
+        d = diagnose(record, bases, machine=_referenced(record))
+        assert d.method == "model" and d.condition in ("angular_misalignment", "combined_misalignment")
+        covered["offset"] += d.offset_m.low <= 0.2e-3 <= d.offset_m.high
+        covered["angle"] += d.angle_rad.low <= 4.4e-3 <= d.angle_rad.high
+    assert covered["angle"] >= 9 and covered["offset"] >= 9, covered
+
+
+def test_a_class_below_its_detection_limit_is_suspected_not_handed_over(paper_rig, bases):
+    """An angle of 0.05 mrad, about the detection limit: where the evidence favours the angle but its estimate
+    is below the limit, the verdict falls back to the simpler class with that class's own probability (the
+    angle's mass is not the fallback's), and a warning says the angle is suspected."""
+    demoted = 0
+    for seed in range(10):
+        record = _record(paper_rig, _op(angle_rad=0.05e-3, unbalance=1e-3), seed=seed)
+        d = diagnose(record, bases, machine=_referenced(record))
+        if not any("angular_misalignment suspected, below the detection limit" in w for w in d.warnings):
+            continue
+        demoted += 1
+        assert d.condition in ("healthy", "unbalance") and d.method == "model"
+        assert d.probabilities == pytest.approx({**d.fit.probabilities, "unknown": 0.0})
+        assert d.confidence == pytest.approx(d.fit.probabilities[d.condition])
+        assert d.probabilities["angular_misalignment"] > d.confidence
+    assert demoted >= 1
+
+
+def _tacholess(rig, op, seed, probes=True):
+    layout = SensorLayout(probes=SensorLayout.full(rig).probes if probes else (), torsional=(2, 4, 5, 7),
+                          keyphasor=False)
+    return synthesize_record(rig, op, layout, sample_rate_hz=4000.0, duration_s=1.5, noise=NOISE,
+                             rng=np.random.default_rng(seed), known_speed=True, start_phase_rad=1.0 * seed)[0]
+
+
+def test_without_keyphasor_an_offset_s_direction_is_known_modulo_pi(paper_rig, bases):
+    """An offset's signature without a keyphasor: turning the direction by 180 deg and the start phase by 180 deg
+    leaves its odd orders as they are, and the record has too little else to tell them apart: only the axis is
+    reported, modulo 180 deg, with a warning."""
+    orientation = math.radians(30)
+    for seed in range(3):
+        d = diagnose(_tacholess(paper_rig, _op(offset_m=0.2e-3, unbalance=1e-3, orientation_rad=orientation), seed),
+                     bases, coupling_stations=COUPLING)
+        assert d.condition == "parallel_misalignment"
+        assert d.fit.fits[d.condition].mirror_delta_chi2 < 9.0
+        assert d.direction_modulo_rad == pytest.approx(math.pi) and 0.0 <= d.direction_rad < math.pi
+        assert d.to_dict()["direction_rad"]["modulo_rad"] == pytest.approx(math.pi)
+        assert any("cannot be told from its opposite" in w for w in d.warnings)
+
+
+def test_referenced_gaps_tell_an_angle_s_direction_from_its_opposite(paper_rig, bases):
+    """The static shift against reference gaps flips with the direction and not with the start phase: the
+    mirrored mode is thousands of chi-square away and the full direction comes back."""
+    orientation = math.radians(30)
+    record = _tacholess(paper_rig, _op(angle_rad=4.4e-3, unbalance=1e-3, orientation_rad=orientation), 1)
+    d = diagnose(record, bases, machine=_referenced(record))
+    assert d.condition == "angular_misalignment" and d.direction_modulo_rad == pytest.approx(2 * math.pi)
+    assert abs(math.remainder(d.direction_rad - orientation, 2 * math.pi)) < math.radians(3)
+    assert not any("cannot be told from its opposite" in w for w in d.warnings)
+
+
+def test_a_static_model_error_does_not_widen_an_offset_the_torsion_measures(paper_rig, bases):
+    """Unreferenced gaps on rigs 30 % off: the static shift is 100 % off (its inferred model error is at the
+    bound), but the offset is read from the torsional odd orders, whose model error is a few %. Each
+    group's model error widens a parameter by the share of it that group determines: the offset's interval
+    stays a fraction of its size (it was +-200 %) and still covers the truth."""
+    from simulator.field import perturbed_rig
+
+    op = _op(offset_m=0.2e-3, angle_rad=4.4e-3, unbalance=0.5e-3)
+    covered, widths = 0, []
+    for k in range(6):
+        other, _ = perturbed_rig(paper_rig, np.random.default_rng(100 + k))
+        d = diagnose(_record(other, op, seed=k), bases, coupling_stations=COUPLING)
+        assert d.method == "model" and d.condition in ("parallel_misalignment", "combined_misalignment")
+        covered += d.offset_m.low <= 0.2e-3 <= d.offset_m.high
+        widths.append((d.offset_m.high - d.offset_m.low) / (2 * d.offset_m.estimate))
+    assert covered == 6 and float(np.median(widths)) < 0.8, widths
+
+
+def test_a_weak_line_the_simpler_class_leaves_is_still_the_model_s_to_answer(paper_rig, bases):
+    """A 1X of about three model-error floors (unbalance 0.4 g m, lab noise): the evidence cannot choose between
+    healthy and unbalance, and healthy, the likeliest by a little, leaves that 1X unexplained. The model still
+    explains the record (its unbalance fit does), so the model tier answers; judging adequacy by the likeliest
+    fit alone handed such records to the rules with 'explains 0 %'."""
+    lab = NoiseSpec(lateral_m=1e-9, torsional_rad=10e-9, gap_m=0.3e-6)
+    answered = []
+    for seed in range(4):
+        record = _record(paper_rig, _op(unbalance=0.4e-3), layout="lateral", seed=seed, noise=lab)
+        d = diagnose(record, bases, machine=_referenced(record))
+        assert d.condition in ("healthy", "unbalance"), d.condition
+        answered.append(d.method)
+    assert answered == ["model"] * 4, answered
+
+
+def test_a_direction_the_record_does_not_determine_is_not_reported(paper_rig, bases):
+    """Torsional sensors alone without a keyphasor: turning the misalignment turns every torsional order's phase
+    as a start phase would, so the direction is not in the record (its 95 % interval spans the half-turn). The
+    offset is still measured; the direction is None, with a warning."""
+    record = _tacholess(paper_rig, _op(offset_m=0.2e-3, unbalance=1e-3, orientation_rad=math.radians(30)), 0,
+                        probes=False)
+    d = diagnose(record, bases, coupling_stations=COUPLING)
+    assert d.condition == "parallel_misalignment" and d.offset_m.low <= 0.2e-3 <= d.offset_m.high
+    assert d.direction_rad is None and d.to_dict()["direction_rad"] is None
+    assert any("direction is not determined" in w for w in d.warnings)
