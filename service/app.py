@@ -1,7 +1,8 @@
 """create_app(settings) -> FastAPI: routers, error handlers, limits, metrics, offline docs; no I/O at import.
 
 On start-up the app takes the data directory's lock (a second service on the same directory is refused;
-`service.server` takes it before anything else, so that fails at once), opens the database, registers
+`service.server` takes it before anything else, so that fails at once; with ``database_url`` set the state
+is PostgreSQL's, several instances share it, and no lock is taken), opens the database, registers
 the default machine, makes every machine's library usable (verified from the shared cache, or queued to
 build), and starts the job runner, which first re-queues whatever a killed process left running. The API
 documentation (Swagger UI at ``/docs``, ReDoc at ``/redoc``) is served from the package: it works in a
@@ -36,6 +37,9 @@ from simulator.sweep import code_version
 __all__ = ["create_app"]
 
 log = logging.getLogger("couplingdx.service")
+
+PARTIAL_UPLOAD_AGE_S = 24 * 3600.0
+"""With several instances on one blob store, a partial upload this old (s) is a dead process's, not a live request's."""
 
 TAGS = [
     {"name": "machines", "description": "Machines and their rig model; a machine's signature library and diagnoses."},
@@ -92,10 +96,13 @@ def create_app(settings: Settings | None = None, *, data_dir_lock: int | None = 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         configure_logging(settings.log_json)
         started = time.perf_counter()
-        lock = data_dir_lock if data_dir_lock is not None else lock_data_dir(settings.data_dir)
-        repo = open_repository(settings.data_dir)
+        shared = settings.database_url is not None  # several instances may share the state: no lock of one's own
+        lock = data_dir_lock if data_dir_lock is not None or shared else lock_data_dir(settings.data_dir)
+        repo = open_repository(settings.data_dir, database_url=settings.database_url, lease_s=settings.job_lease_s)
         blobs = BlobStore(settings.data_dir / "blobs")
-        swept = blobs.sweep_partial()  # uploads a killed process left half-written (their requests failed)
+        # uploads a killed process left half-written (their requests failed); with other instances writing to
+        # the same store, only those too old to belong to a request still running
+        swept = blobs.sweep_partial(min_age_s=PARTIAL_UPLOAD_AGE_S if shared else 0.0)
         engine = Engine(settings, repo, blobs, metrics)
         metrics.watch_machines(repo, max_machines=settings.metrics_max_machines)
         blas = threadpool_limits(limits=1, user_api="blas")  # small matrices: threads only contend
@@ -115,7 +122,8 @@ def create_app(settings: Settings | None = None, *, data_dir_lock: int | None = 
             runner.stop()
             engine.close()
             blas.restore_original_limits()
-            if data_dir_lock is None:
+            repo.close()
+            if data_dir_lock is None and lock is not None:
                 os.close(lock)
             log.info("service stopped")
 

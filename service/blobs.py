@@ -28,10 +28,12 @@ class BlobStore:
             raise ValueError("not a sha256 digest")
         return self.root / sha256[:2] / sha256[2:]
 
-    def sweep_partial(self) -> int:
-        """Remove the temporary files of uploads a killed process left half-written; return how many.
-        Only safe while no upload runs (at start-up, under the data directory's lock)."""
-        stale = list(self.root.glob(".upload-*"))
+    def sweep_partial(self, *, min_age_s: float = 0.0) -> int:
+        """Remove the temporary files of uploads a killed process left half-written, last written at least
+        ``min_age_s`` ago; return how many. With 0, only safe while no upload runs (at start-up, under the data
+        directory's lock); instances sharing the store give an age no live request reaches."""
+        cutoff = time.time() - min_age_s
+        stale = [path for path in self.root.glob(".upload-*") if min_age_s <= 0 or _mtime(path) < cutoff]
         for path in stale:
             path.unlink(missing_ok=True)
         return len(stale)
@@ -72,6 +74,13 @@ class BlobStore:
     def delete(self, sha256: str) -> None:
         self.path(sha256).unlink(missing_ok=True)
         self.parsed_path(sha256).unlink(missing_ok=True)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except FileNotFoundError:  # finished (renamed) or removed meanwhile
+        return float("inf")
 
 
 def _fsync_dir(path: Path) -> None:

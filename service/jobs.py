@@ -20,7 +20,9 @@ What happens to a job:
 
 At start-up the jobs a dead process left ``running`` are queued again (the job functions are
 idempotent), except those that have used all their attempts: a job that kills the service every time
-it runs fails instead of looping.
+it runs fails instead of looping. A heartbeat thread renews the leases of this instance's running jobs
+every third of ``job_lease_s`` and, as often, takes back the jobs of instances whose leases ran out
+(`service.repository`), so a killed instance's files are finished by another within a lease and a beat.
 """
 
 from __future__ import annotations
@@ -68,18 +70,15 @@ class JobRunner:
         self._threads: list[threading.Thread] = []
 
     def start(self) -> None:
-        repo = self.engine.repo
-        resumed, spent = repo.resume_interrupted_jobs()
-        for job in spent:
-            self.engine.job_failed(job, job["error"])
-            log.warning("job failed", extra={"job": job["id"], "kind": job["kind"], "error": job["error"]})
-        if resumed:
-            log.info("resumed interrupted jobs", extra={"jobs": resumed})
+        self._resume()
         slots = [("library", 0)] + [("batch", k) for k in range(self.workers)]
         for lane, k in slots:
             thread = threading.Thread(target=self._loop, args=(lane,), name=f"couplingdx-{lane}-{k}", daemon=True)
             thread.start()
             self._threads.append(thread)
+        thread = threading.Thread(target=self._heartbeat, name="couplingdx-heartbeat", daemon=True)
+        thread.start()
+        self._threads.append(thread)
         if self.janitor:
             thread = threading.Thread(target=self._janitor, name="couplingdx-janitor", daemon=True)
             thread.start()
@@ -155,6 +154,26 @@ class JobRunner:
         self.engine.repo.finish_job(job["id"], status="failed", error=reason)
         self.engine.job_failed(job, reason)
         log.warning("job failed", extra={**context, "error": reason})
+
+    def _resume(self) -> None:
+        """Queue again the jobs whose claimer died (`Repository.resume_interrupted_jobs`); fail the spent ones."""
+        resumed, spent = self.engine.repo.resume_interrupted_jobs()
+        for job in spent:
+            self.engine.job_failed(job, job["error"])
+            log.warning("job failed", extra={"job": job["id"], "kind": job["kind"], "error": job["error"]})
+        if resumed:
+            log.info("resumed interrupted jobs", extra={"jobs": resumed})
+
+    def _heartbeat(self) -> None:
+        """Every third of the lease: renew this instance's leases, and take back the jobs of instances whose
+        leases ran out (on PostgreSQL, the other instances may die at any time, not only before a start)."""
+        interval_s = self.engine.repo.lease_s / 3.0
+        while not self._stop.wait(interval_s):
+            try:
+                self.engine.repo.renew_leases()
+                self._resume()
+            except Exception:  # noqa: BLE001 - a database that is away now may be back at the next beat
+                log.exception("cannot renew job leases")
 
     def _janitor(self) -> None:
         while not self._stop.is_set():

@@ -6,9 +6,14 @@ owns is **claiming a job** (`Repository.claim_job`), and it lives in that one me
 
 - a job is claimable when its status is ``queued`` and its ``not_before`` time has passed;
 - within its lane, the highest ``priority`` goes first, then the oldest (``created``);
-- claiming sets ``running``, counts an attempt and the start time, atomically: two runners (threads or
-  processes) never claim the same job. SQLite gets that from ``BEGIN IMMEDIATE``; PostgreSQL would use
-  ``SELECT ... FOR UPDATE SKIP LOCKED`` in the same method.
+- claiming sets ``running``, counts an attempt and the start time, atomically: two runners (threads,
+  processes or hosts) never claim the same job. SQLite gets that from ``BEGIN IMMEDIATE``; PostgreSQL
+  (`service.postgres`) from ``SELECT ... FOR UPDATE SKIP LOCKED`` in the same method;
+- a claim is a lease: the job names its claimer (``claimed_by``, the repository's ``owner``) and is its
+  until ``lease_until``, which the runner's heartbeat pushes on (`Repository.renew_leases`) while the job
+  runs. A job whose lease ran out has lost its claimer: `Repository.resume_interrupted_jobs` queues it again.
+  On SQLite the data directory's lock also proves every other claimer gone, so their jobs are queued again at
+  once; on PostgreSQL other instances are alive and only expired leases count.
 
 Lanes keep kinds of work apart: library builds have a lane of their own, so they never wait behind batch
 files, and batch files never wait behind a build.
@@ -26,9 +31,15 @@ class Repository(Protocol):
     """What the engine, the job runner and the routes need from a database."""
 
     jobs_added: threading.Event
-    """Set whenever a job becomes claimable, so idle runners start at once rather than at their next poll."""
+    """Set whenever this process makes a job claimable, so idle runners start at once rather than at their
+    next poll (jobs other instances add are found by polling)."""
+    owner: str
+    """Who this repository claims jobs as (host, process id, a nonce)."""
+    lease_s: float
+    """How long a claim lasts without renewal (s)."""
 
     def ping(self) -> bool: ...
+    def close(self) -> None: ...
 
     # machines
     def create_machine(self, machine_id: str, name: str, rig_toml: str, rig_hash: str) -> dict[str, Any]:
@@ -77,6 +88,10 @@ class Repository(Protocol):
         """Take the next claimable job of ``lane`` (see the module docstring), or None."""
         ...
 
+    def renew_leases(self) -> int:
+        """Push on, to ``lease_s`` from now, the lease of every job this owner is running; return how many."""
+        ...
+
     def finish_job(self, job_id: str, *, status: str, error: str | None = None,
                    result: dict[str, Any] | None = None) -> None:
         """End a job: ``done`` (keeping the last failed attempt's reason, if any) or ``failed`` with its reason."""
@@ -103,8 +118,9 @@ class Repository(Protocol):
         ...
 
     def resume_interrupted_jobs(self) -> tuple[int, list[dict[str, Any]]]:
-        """Jobs left ``running`` by a process that died: queue them again, or fail those that have used
-        all their attempts; return how many were queued and the jobs failed."""
+        """Jobs left ``running`` by a process that died (their lease ran out; on SQLite, any other owner's):
+        queue them again, or fail those that have used all their attempts; return how many were queued and
+        the jobs failed."""
         ...
 
     def set_progress(self, job_id: str, progress: float) -> None: ...

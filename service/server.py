@@ -1,7 +1,7 @@
 """Run the service (``couplingdx serve``): fail fast when it cannot start, then uvicorn with JSON logs.
 
-Before anything is imported, opened or queued, the data directory's lock is taken and the listening
-socket bound: a second service on the same data directory, or a port in use, ends the command within a
+Before anything is imported, opened or queued, the data directory's lock is taken (not with a PostgreSQL
+``database_url``: then several instances share the state) and the listening socket bound: a second service on the same data directory, or a port in use, ends the command within a
 second or two, with one line and exit code 3, and nothing changed on disk. Only then is the app built
 and handed the lock and the socket.
 """
@@ -58,7 +58,7 @@ def serve(settings: Settings, *, http: str = "auto") -> int:
     from service.storage import lock_data_dir
 
     try:
-        lock = lock_data_dir(settings.data_dir)
+        lock = None if settings.database_url else lock_data_dir(settings.data_dir)  # PostgreSQL: instances share
     except DataDirLocked as exc:
         return _fatal(settings, str(exc), data_dir=str(settings.data_dir))
     except OSError as exc:
@@ -72,10 +72,11 @@ def serve(settings: Settings, *, http: str = "auto") -> int:
                           host=settings.host, port=settings.port)
         return _run(settings, lock, sock, http)
     finally:
-        os.close(lock)
+        if lock is not None:
+            os.close(lock)
 
 
-def _run(settings: Settings, lock: int, sock: socket.socket, http: str) -> int:
+def _run(settings: Settings, lock: int | None, sock: socket.socket, http: str) -> int:
     import uvicorn
 
     from service.app import create_app

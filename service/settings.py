@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 __all__ = ["Settings"]
@@ -17,6 +17,13 @@ class Settings(BaseSettings):
 
     data_dir: Path = Path("couplingdx-data")
     """SQLite database, content-addressed uploads and signature libraries live here."""
+    database_url: str | None = None
+    """``postgresql://USER@HOST:PORT/DB``: keep the state in PostgreSQL (`service.postgres`) instead of the data
+    directory's SQLite file, so that several instances, on one host or many, share one queue. Needs the
+    ``postgres`` extra. Unset (the default): SQLite, one instance per data directory."""
+    job_lease_s: float = Field(30.0, gt=0)
+    """A claimed job belongs to its instance this long, renewed every third of it while the job runs; a job whose
+    lease ran out (its instance died or lost the database) goes back to the queue for another instance."""
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
     dev_mode: bool = False
@@ -63,3 +70,13 @@ class Settings(BaseSettings):
     """How often expired failed uploads are looked for (and once at start-up)."""
     metrics_max_machines: int = Field(500, ge=0)
     """Most machines with per-machine gauges in /metrics (bounded label cardinality; the rest are counted)."""
+
+    @field_validator("database_url")
+    @classmethod
+    def _postgres_only(cls, url: str | None) -> str | None:
+        if not url:
+            return None
+        if not url.startswith(("postgresql://", "postgres://")):
+            raise ValueError(f"database_url={url.split('@')[-1]!r} must be a postgresql:// URL (unset: SQLite in "
+                             "the data directory)")
+        return url

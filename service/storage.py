@@ -10,6 +10,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import socket
 import sqlite3
 import threading
 import time
@@ -21,6 +22,7 @@ from typing import Any
 
 from service.blobs import BlobStore, BlobWriter, UploadTooLarge
 from service.exceptions import Conflict, DataDirLocked
+from service.repository import Repository
 
 __all__ = ["BlobStore", "BlobWriter", "DataDirLocked", "SqliteRepository", "UploadTooLarge", "lock_data_dir",
            "new_id", "open_repository"]
@@ -77,6 +79,12 @@ MIGRATIONS: tuple[str, ...] = (
         created REAL NOT NULL);
     ALTER TABLE api_keys ADD COLUMN revoked REAL;
     """,
+    # 2: who claimed a running job and until when (unix s): the lease the runner's heartbeat renews.
+    """
+    ALTER TABLE jobs ADD COLUMN claimed_by TEXT;
+    ALTER TABLE jobs ADD COLUMN lease_until REAL;
+    UPDATE jobs SET lease_until = 0 WHERE status = 'running';
+    """,
 )
 
 SUMMARY_COLUMNS = ("id, machine_id, batch_id, created, condition, confidence, offset_m, angle_rad, offset_low_m, "
@@ -105,9 +113,14 @@ def lock_data_dir(data_dir: Path) -> int:
     return fd
 
 
-def open_repository(data_dir: Path) -> SqliteRepository:
-    """The repository of a data directory (SQLite; the place a PostgreSQL URL setting would be read)."""
-    return SqliteRepository(data_dir / "couplingdx.sqlite")
+def open_repository(data_dir: Path, *, database_url: str | None = None, lease_s: float = 30.0) -> Repository:
+    """The service's repository: PostgreSQL at ``database_url`` (`service.postgres`, several instances may
+    share it), else the data directory's SQLite file (one instance, under the data directory's lock)."""
+    if database_url:
+        from service.postgres import PostgresRepository
+
+        return PostgresRepository(database_url, lease_s=lease_s)
+    return SqliteRepository(data_dir / "couplingdx.sqlite", lease_s=lease_s)
 
 
 def _job(row: sqlite3.Row | None) -> dict[str, Any] | None:
@@ -122,8 +135,10 @@ def _job(row: sqlite3.Row | None) -> dict[str, Any] | None:
 class SqliteRepository:
     """All SQL lives here; every method opens its own short transaction (safe across threads)."""
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+    def __init__(self, path: Path, *, lease_s: float = 30.0, owner: str | None = None) -> None:
+        self.path, self.lease_s = path, lease_s
+        self.owner = owner or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        """Who claims this repository's jobs (host, process, nonce); one owner per data directory at a time."""
         self._local = threading.local()
         self.jobs_added = threading.Event()
         self._migrate()
@@ -162,6 +177,13 @@ class SqliteRepository:
         except BaseException:
             conn.execute("ROLLBACK")
             raise
+
+    def close(self) -> None:
+        """Close this thread's connection (the others close with their threads)."""
+        conn = getattr(self._local, "conn", None)
+        if conn is not None:
+            conn.close()
+            self._local.conn = None
 
     def ping(self) -> bool:
         return self._conn().execute("SELECT 1").fetchone()[0] == 1
@@ -310,8 +332,15 @@ class SqliteRepository:
             if row is None:
                 return None
             claimed = db.execute("UPDATE jobs SET status='running', attempts=attempts+1, started=?, updated=?, "
-                                 "waiting_for=NULL WHERE id=? RETURNING *", (now, now, row["id"])).fetchone()
+                                 "waiting_for=NULL, claimed_by=?, lease_until=? WHERE id=? RETURNING *",
+                                 (now, now, self.owner, now + self.lease_s, row["id"])).fetchone()
         return _job(claimed)
+
+    def renew_leases(self) -> int:
+        """Extend the lease of every job this owner is running by ``lease_s`` from now; return how many."""
+        with self._tx() as db:
+            return db.execute("UPDATE jobs SET lease_until=? WHERE status='running' AND claimed_by=?",
+                              (time.time() + self.lease_s, self.owner)).rowcount
 
     def finish_job(self, job_id: str, *, status: str, error: str | None = None,
                    result: dict[str, Any] | None = None) -> None:
@@ -355,14 +384,18 @@ class SqliteRepository:
         return changed > 0
 
     def resume_interrupted_jobs(self) -> tuple[int, list[dict[str, Any]]]:
+        """Running jobs of another owner (the data directory's lock proves that process gone) or whose lease
+        ran out: queue them again, or fail those that have used all their attempts."""
         now = time.time()
+        interrupted = "status='running' AND (claimed_by IS NOT ?3 OR lease_until IS NULL OR lease_until <= ?1)"
         with self._tx() as db:
             spent = [_job(r) for r in db.execute(
-                "UPDATE jobs SET status='failed', finished=?, updated=?, error='the service stopped while running '"
-                " || 'this job on each of its ' || attempts || ' attempts (does it crash the service?)' "
-                "WHERE status='running' AND attempts>=max_attempts RETURNING *", (now, now)).fetchall()]
-            queued = db.execute("UPDATE jobs SET status='queued', not_before=0, updated=? WHERE status='running'",
-                                (now,)).rowcount
+                "UPDATE jobs SET status='failed', finished=?1, updated=?2, lease_until=NULL, error='the service "
+                "stopped while running this job on each of its ' || attempts || ' attempts (does it crash the "
+                f"service?)' WHERE {interrupted} AND attempts>=max_attempts RETURNING *",
+                (now, now, self.owner)).fetchall()]
+            queued = db.execute(f"UPDATE jobs SET status='queued', not_before=0, updated=?2, lease_until=NULL "
+                                f"WHERE {interrupted}", (now, now, self.owner)).rowcount
         if queued:
             self.jobs_added.set()
         return queued, [j for j in spent if j is not None]

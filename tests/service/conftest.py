@@ -102,3 +102,50 @@ def shared_client(tmp_path_factory):
     with TestClient(create_app(make_settings(tmp_path_factory.mktemp("shared")))) as c:
         wait_ready(c)
         yield c
+
+
+@pytest.fixture
+def postgres_url():
+    """A PostgreSQL URL on an empty schema of its own (skips where no server answers: `tests.service.backends`)."""
+    from tests.service.backends import postgres_schema
+
+    with postgres_schema() as url:
+        yield url
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def open_repo(request, tmp_path):
+    """``open_repo(**kw)``: a repository on one store per test, SQLite or PostgreSQL (each test runs on both).
+    Every call is another client of the same state, as another process would be (``owner``, ``lease_s``)."""
+    from service.storage import SqliteRepository
+
+    opened = []
+
+    def sqlite(**kw):
+        opened.append(SqliteRepository(tmp_path / "db.sqlite", **kw))
+        return opened[-1]
+
+    if request.param == "sqlite":
+        yield sqlite
+    else:
+        from service.postgres import PostgresRepository
+        from tests.service.backends import postgres_schema
+
+        with postgres_schema() as url:
+            def postgres(**kw):
+                opened.append(PostgresRepository(url, pool_size=4, **kw))
+                return opened[-1]
+
+            postgres.url = url  # type: ignore[attr-defined]
+            yield postgres
+            for repo in opened:
+                repo.close()
+        return
+    for repo in opened:
+        repo.close()
+
+
+@pytest.fixture
+def repo(open_repo):
+    """A repository, on each backend in turn."""
+    return open_repo()

@@ -18,11 +18,6 @@ from simulator.examples import reference_rig
 from tests.service.conftest import make_settings, mcap_bytes, record
 
 
-@pytest.fixture
-def repo(tmp_path):
-    return SqliteRepository(tmp_path / "db.sqlite")
-
-
 def test_jobs_are_claimed_by_lane_then_priority_then_age(repo):
     first = repo.add_job("batch_file", {"k": 1}, lane="batch")
     second = repo.add_job("batch_file", {"k": 2}, lane="batch")
@@ -57,11 +52,13 @@ def test_parked_jobs_spend_no_attempt_and_wake_when_their_library_is_built(repo)
     assert repo.claim_job("batch")["id"] == job_id
 
 
-def test_jobs_a_dead_process_left_running_are_resumed_unless_they_used_every_attempt(repo):
-    fresh = repo.add_job("batch_file", {}, lane="batch")
-    spent = repo.add_job("batch_file", {}, lane="batch", max_attempts=1)
-    repo.claim_job("batch")
-    repo.claim_job("batch")  # the process dies here, with both running
+def test_jobs_a_dead_process_left_running_are_resumed_unless_they_used_every_attempt(open_repo):
+    dead = open_repo(lease_s=0.0)  # a process whose leases run out at once: it died without renewing them
+    fresh = dead.add_job("batch_file", {}, lane="batch")
+    spent = dead.add_job("batch_file", {}, lane="batch", max_attempts=1)
+    dead.claim_job("batch")
+    dead.claim_job("batch")  # the process dies here, with both running
+    repo = open_repo()  # the instance that starts (SQLite) or lives on (PostgreSQL)
     resumed, failed = repo.resume_interrupted_jobs()
     assert resumed == 1 and [j["id"] for j in failed] == [spent]
     assert repo.job(fresh)["status"] == "queued"
