@@ -1,0 +1,103 @@
+"""Two `couplingdx serve` instances on one PostgreSQL database share a batch; one is killed with SIGKILL
+while it holds files; the other takes them back when their leases run out and finishes the batch, every
+file diagnosed exactly once (a real PostgreSQL: skipped where none answers)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import httpx
+import pytest
+
+from tests.service.conftest import mcap_bytes, record
+from tests.service.test_restart import _free_port, _start
+
+LEASE_S = 4.0
+N_FILES = 40
+
+
+def _jobs(url: str, batch_id: str) -> list[dict]:
+    import psycopg
+    from psycopg.rows import dict_row
+
+    with psycopg.connect(url, row_factory=dict_row) as conn:
+        return conn.execute("SELECT j.id, j.status, j.claimed_by, j.attempts FROM jobs j JOIN batch_files f "
+                            "ON f.job_id = j.id WHERE f.batch_id = %s", (batch_id,)).fetchall()
+
+
+def _files(url: str, batch_id: str) -> list[dict]:
+    import psycopg
+    from psycopg.rows import dict_row
+
+    with psycopg.connect(url, row_factory=dict_row) as conn:
+        return conn.execute("SELECT sha256 FROM batch_files WHERE batch_id = %s", (batch_id,)).fetchall()
+
+
+def _diagnoses_per_file(url: str, batch_id: str) -> dict[str, int]:
+    import psycopg
+
+    with psycopg.connect(url) as conn:
+        return dict(conn.execute("SELECT source_sha256, COUNT(*) FROM diagnoses WHERE batch_id = %s "
+                                 "GROUP BY source_sha256", (batch_id,)).fetchall())
+
+
+def _owned_by(job: dict, pid: int) -> bool:
+    return (job["claimed_by"] or "").split(":")[1:2] == [str(pid)]
+
+
+@pytest.mark.slow
+def test_two_instances_share_a_batch_and_one_killed_mid_batch_loses_and_duplicates_nothing(tmp_path, postgres_url):
+    env = {"COUPLINGDX_DATABASE_URL": postgres_url, "COUPLINGDX_JOB_LEASE_S": str(LEASE_S),
+           "COUPLINGDX_JOB_WORKERS": "1"}
+    data_dir = tmp_path / "shared"  # both see the same blob store, as a fleet's instances see a shared volume
+    victim, victim_url = _start(data_dir, _free_port(), **env)  # no data-directory lock in PostgreSQL mode
+    survivor = None
+    try:
+        survivor, survivor_url = _start(data_dir, _free_port(), **env)
+        files = [("files", (f"rec{k}.mcap", mcap_bytes(record(seed=k, duration_s=0.5)), "application/octet-stream"))
+                 for k in range(N_FILES)]
+        batch = httpx.post(f"{victim_url}/v1/batches", files=files, timeout=60).json()
+        deadline = time.monotonic() + 120
+        held: list[dict] = []
+        while time.monotonic() < deadline:  # until both work on the batch and the victim holds a file
+            jobs = _jobs(postgres_url, batch["id"])
+            held = [j for j in jobs if j["status"] == "running" and _owned_by(j, victim.pid)]
+            done_by = {j["claimed_by"] for j in jobs if j["status"] == "done"}
+            if held and len(done_by) == 2:
+                break
+            time.sleep(0.02)
+        os.kill(victim.pid, signal.SIGKILL)
+        killed_at = time.monotonic()
+        victim.wait(timeout=10)
+        jobs = _jobs(postgres_url, batch["id"])
+        held = [j for j in jobs if j["status"] == "running" and _owned_by(j, victim.pid)]
+        done = sum(j["status"] == "done" for j in jobs)
+        assert held and 0 < done < N_FILES, f"the kill did not land mid-batch ({done} done, {len(held)} held)"
+
+        state: dict = {}
+        while time.monotonic() < killed_at + LEASE_S + 60:
+            state = httpx.get(f"{survivor_url}/v1/batches/{batch['id']}", timeout=5).json()
+            if state["status"] == "done":
+                break
+            time.sleep(0.1)
+        finished_s = time.monotonic() - killed_at
+        assert state["status"] == "done", state
+        assert finished_s <= LEASE_S + 10.0, f"the survivor took {finished_s:.1f} s after the kill"
+        assert state["files_done"] == N_FILES and state["files_failed"] == 0 and state["records"] == N_FILES
+        assert len(state["results"]) == N_FILES == len({r["id"] for r in state["results"]})
+        per_file = _diagnoses_per_file(postgres_url, batch["id"])
+        assert sorted(per_file) == sorted(f["sha256"] for f in _files(postgres_url, batch["id"]))
+        assert set(per_file.values()) == {1}  # every file diagnosed, none twice
+        listed = httpx.get(f"{survivor_url}/v1/machines/paper/diagnoses", params={"limit": 1000}, timeout=5).json()
+        assert listed["count"] == N_FILES
+        after = {j["id"]: j for j in _jobs(postgres_url, batch["id"])}
+        for job in held:  # what the victim held, the survivor finished, on a second attempt
+            assert after[job["id"]]["status"] == "done" and _owned_by(after[job["id"]], survivor.pid)
+            assert after[job["id"]]["attempts"] == 2
+    finally:
+        for proc in (victim, survivor):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                proc.wait(timeout=30)
