@@ -22,7 +22,7 @@ from fastapi_offline import FastAPIOffline
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from threadpoolctl import threadpool_limits
 
-from service.blobs import BlobStore
+from service.blobs import open_blob_store
 from service.engine import Engine
 from service.errors import install_error_handlers, json_body
 from service.exceptions import BodyTooLarge
@@ -99,7 +99,7 @@ def create_app(settings: Settings | None = None, *, data_dir_lock: int | None = 
         shared = settings.database_url is not None  # several instances may share the state: no lock of one's own
         lock = data_dir_lock if data_dir_lock is not None or shared else lock_data_dir(settings.data_dir)
         repo = open_repository(settings.data_dir, database_url=settings.database_url, lease_s=settings.job_lease_s)
-        blobs = BlobStore(settings.data_dir / "blobs")
+        blobs = open_blob_store(settings)
         # uploads a killed process left half-written (their requests failed); with other instances writing to
         # the same store, only those too old to belong to a request still running
         swept = blobs.sweep_partial(min_age_s=PARTIAL_UPLOAD_AGE_S if shared else 0.0)

@@ -1,5 +1,11 @@
-"""A content-addressed blob store for uploads: files named by their sha256 (no path from a request ever
-reaches the filesystem), written atomically in chunks and made durable before they are acknowledged."""
+"""Content-addressed blob stores for uploads: files named by their sha256 (no path from a request ever
+reaches the filesystem), written atomically in chunks and made durable before they are acknowledged.
+
+`Blobs` is the interface the service uses; `BlobStore` (a local directory, the default) and
+`service.s3blobs.S3BlobStore` (an S3-compatible bucket shared by a fleet, with a local cache) implement it.
+Whatever the store, what is read is checked against its address: `Blobs.fetch` and `Blobs.read` raise
+`BlobCorrupt` when the bytes do not hash to the sha256 they are stored under.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +15,67 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO, Protocol
 
-from service.exceptions import UploadTooLarge
+from service.exceptions import BlobCorrupt, UploadTooLarge
 
-__all__ = ["BlobStore", "BlobWriter", "UploadTooLarge"]
+if TYPE_CHECKING:
+    from service.settings import Settings
+
+__all__ = ["BlobCorrupt", "BlobStore", "BlobWriter", "Blobs", "UploadTooLarge", "file_sha256", "open_blob_store"]
+
+CHUNK = 1 << 20
+
+
+class Blobs(Protocol):
+    """What the routes, the engine and the janitor need from a blob store."""
+
+    def path(self, sha256: str) -> Path:
+        """Where the blob is (or would be) on this host; no I/O (`fetch` makes sure it is there, verified)."""
+        ...
+
+    def fetch(self, sha256: str) -> Path:
+        """A local file holding the blob, its content verified against ``sha256`` (`BlobCorrupt` if it does
+        not match, FileNotFoundError if there is no such blob)."""
+        ...
+
+    def writer(self, *, limit: int) -> BlobWriter: ...
+    def put_stream(self, stream: BinaryIO, *, limit: int, chunk: int = CHUNK) -> tuple[str, int]: ...
+    def put_bytes(self, data: bytes) -> str: ...
+    def read(self, sha256: str) -> bytes:
+        """The blob's bytes, verified like `fetch`."""
+        ...
+
+    def parsed_path(self, sha256: str) -> Path: ...
+    def age_s(self, sha256: str) -> float | None: ...
+    def delete(self, sha256: str) -> None: ...
+    def sweep_partial(self, *, min_age_s: float = 0.0) -> int: ...
+
+
+def open_blob_store(settings: Settings) -> Blobs:
+    """The service's blob store: the bucket of ``blob_url`` (``s3://BUCKET/PREFIX``) cached in the data
+    directory, else the data directory's own ``blobs/``."""
+    local = BlobStore(settings.data_dir / "blobs")
+    if settings.blob_url:
+        from service.s3blobs import S3BlobStore
+
+        return S3BlobStore.from_url(settings.blob_url, cache=local, endpoint_url=settings.s3_endpoint_url)
+    return local
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's content (hex), read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(CHUNK):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _verified(sha256: str, data_sha256: str, where: str) -> None:
+    if data_sha256 != sha256:
+        raise BlobCorrupt(f"stored upload {sha256[:12]}... is corrupt: its content hashes to {data_sha256[:12]}... "
+                          f"({where}); send the file again")
 
 
 class BlobStore:
@@ -42,7 +104,7 @@ class BlobStore:
         """A new blob, written piece by piece (`BlobWriter.write`) and stored by `BlobWriter.commit`."""
         return BlobWriter(self, limit)
 
-    def put_stream(self, stream: BinaryIO, *, limit: int, chunk: int = 1 << 20) -> tuple[str, int]:
+    def put_stream(self, stream: BinaryIO, *, limit: int, chunk: int = CHUNK) -> tuple[str, int]:
         """Copy a stream into the store in chunks; return (sha256, size). Raise `UploadTooLarge` past ``limit``."""
         writer = self.writer(limit=limit)
         try:
@@ -57,7 +119,14 @@ class BlobStore:
         return self.put_stream(io.BytesIO(data), limit=len(data) + 1)[0]
 
     def read(self, sha256: str) -> bytes:
-        return self.path(sha256).read_bytes()
+        data = self.path(sha256).read_bytes()
+        _verified(sha256, hashlib.sha256(data).hexdigest(), str(self.root))
+        return data
+
+    def fetch(self, sha256: str) -> Path:
+        path = self.path(sha256)
+        _verified(sha256, file_sha256(path), str(self.root))
+        return path
 
     def parsed_path(self, sha256: str) -> Path:
         """Where the records parsed out of a blob are kept while its job may run again (`service.parsed`)."""

@@ -32,7 +32,7 @@ from diagnostics.io import read_all
 from diagnostics.library import SignatureLibrary, read_metadata
 from diagnostics.pipeline import diagnose
 from diagnostics.records import Record
-from service.blobs import BlobStore
+from service.blobs import Blobs
 from service.exceptions import Conflict, JobFailed, LibraryNotReady, RetryJob, UnknownMachine
 from service.libraries import LibraryStore
 from service.metrics import Metrics
@@ -74,7 +74,7 @@ def not_registered(machine_id: str) -> str:
 class Engine:
     """Domain operations shared by the routes and the job runner."""
 
-    def __init__(self, settings: Settings, repo: Repository, blobs: BlobStore, metrics: Metrics) -> None:
+    def __init__(self, settings: Settings, repo: Repository, blobs: Blobs, metrics: Metrics) -> None:
         self.settings, self.repo, self.blobs, self.metrics = settings, repo, blobs, metrics
         self.libraries = LibraryStore(settings)
         self.stopping = threading.Event()
@@ -366,7 +366,9 @@ class Engine:
             self.repo.set_batch_file(batch_id, position, status="waiting", error=None)
             raise self.waiting_for(waiting)
         self.repo.set_batch_file(batch_id, position, status="running", error=None)
-        args = (diagnose_file_in_worker, str(self.blobs.path(sha)), str(self.blobs.parsed_path(sha)), machine_id,
+        parsed = self.blobs.parsed_path(sha)  # an earlier attempt's records: the upload itself is not read again
+        source = self.blobs.path(sha) if parsed.exists() else self.blobs.fetch(sha)  # a local copy, verified
+        args = (diagnose_file_in_worker, str(source), str(parsed), machine_id,
                 tasks, self.registered(), self.settings.max_record_samples, self.settings.max_record_channels)
         solo = job["id"] in self._solo_jobs
         executor = self.executor

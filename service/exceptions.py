@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 __all__ = [
+    "BlobCorrupt",
     "BodyTooLarge",
     "Conflict",
     "DataDirLocked",
@@ -68,3 +69,7 @@ class JobFailed(ServiceError, RuntimeError):
 
 class JobStopped(ServiceError, RuntimeError):
     """The service is stopping: the job goes back to the queue without using up an attempt."""
+
+
+class BlobCorrupt(JobFailed):
+    """A stored blob whose content does not hash to its address: another attempt would read the same bytes."""

@@ -21,6 +21,12 @@ class Settings(BaseSettings):
     """``postgresql://USER@HOST:PORT/DB``: keep the state in PostgreSQL (`service.postgres`) instead of the data
     directory's SQLite file, so that several instances, on one host or many, share one queue. Needs the
     ``postgres`` extra. Unset (the default): SQLite, one instance per data directory."""
+    blob_url: str | None = None
+    """``s3://BUCKET/PREFIX``: keep uploads in this S3-compatible bucket (`service.s3blobs`, the ``s3`` extra;
+    credentials the usual way: ``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``, ...), cached in the data directory,
+    so every instance of a fleet reads every upload. Unset: the data directory's ``blobs/``."""
+    s3_endpoint_url: str | None = None
+    """The S3 API's address when it is not AWS's (MinIO, Ceph, ...), e.g. ``http://minio:9000``."""
     job_lease_s: float = Field(30.0, gt=0)
     """A claimed job belongs to its instance this long, renewed every third of it while the job runs; a job whose
     lease ran out (its instance died or lost the database) goes back to the queue for another instance."""
@@ -70,6 +76,16 @@ class Settings(BaseSettings):
     """How often expired failed uploads are looked for (and once at start-up)."""
     metrics_max_machines: int = Field(500, ge=0)
     """Most machines with per-machine gauges in /metrics (bounded label cardinality; the rest are counted)."""
+
+    @field_validator("blob_url")
+    @classmethod
+    def _s3_only(cls, url: str | None) -> str | None:
+        if not url:
+            return None
+        if not url.startswith("s3://") or len(url) <= len("s3://") or url[5] == "/":
+            raise ValueError(f"blob_url={url!r} must be s3://BUCKET or s3://BUCKET/PREFIX (unset: the data "
+                             "directory's blobs/)")
+        return url
 
     @field_validator("database_url")
     @classmethod

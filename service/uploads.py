@@ -21,7 +21,7 @@ from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from diagnostics.errors import RecordFormatError
-from service.blobs import BlobStore, BlobWriter
+from service.blobs import Blobs, BlobWriter
 
 __all__ = ["StoredFile", "receive_multipart"]
 
@@ -43,7 +43,7 @@ class StoredFile:
 class _Parts:
     """The parser's callbacks: route each part's bytes to a blob writer (file fields) or a small buffer."""
 
-    def __init__(self, blobs: BlobStore, file_fields: Collection[str], text_fields: Collection[str],
+    def __init__(self, blobs: Blobs, file_fields: Collection[str], text_fields: Collection[str],
                  max_files: int, max_file_bytes: int) -> None:
         self.blobs, self.file_fields, self.text_fields = blobs, file_fields, text_fields
         self.max_files, self.max_file_bytes = max_files, max_file_bytes
@@ -132,7 +132,7 @@ class _Parts:
         return ready
 
 
-async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes], blobs: BlobStore, *,
+async def receive_multipart(content_type: str | None, body: AsyncIterator[bytes], blobs: Blobs, *,
                             file_fields: Collection[str], text_fields: Collection[str] = (), max_files: int,
                             max_file_bytes: int) -> tuple[list[StoredFile], dict[str, str]]:
     """Store every file part of a multipart/form-data ``body`` in ``blobs``; return the files, in order,
