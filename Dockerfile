@@ -12,12 +12,14 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     COUPLINGDX_HOST=0.0.0.0 \
     MPLCONFIGDIR=/tmp/matplotlib
 
+# Optional extras, comma-separated: a fleet (deploy/fleet) builds with postgres,s3,dask.
+ARG EXTRAS=""
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY simulator ./simulator
 COPY diagnostics ./diagnostics
 COPY service ./service
-RUN python -m pip install . \
+RUN python -m pip install ".${EXTRAS:+[$EXTRAS]}" \
     && useradd --create-home --uid 10001 couplingdx \
     && mkdir -p /data && chown couplingdx /data
 

@@ -140,3 +140,113 @@ def test_the_image_runs_unprivileged_with_its_data_in_the_volume():
     assert "USER couplingdx" in lines and 'VOLUME ["/data"]' in lines and "EXPOSE 8000" in lines
     text = "\n".join(lines)
     assert "COUPLINGDX_CACHE_DIR=/data/cache" in text and "/healthz" in text and "STOPSIGNAL SIGTERM" in text
+
+
+FLEET = DEPLOY / "fleet"
+
+
+def _defaults(value):
+    """A compose value with its ``${VAR:-default}`` interpolations replaced by their defaults (no .env)."""
+    if isinstance(value, dict):
+        return {k: _defaults(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_defaults(v) for v in value]
+    return re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", value) if isinstance(value, str) else value
+
+
+@pytest.fixture(scope="module")
+def fleet():
+    return _defaults(_yaml(FLEET / "docker-compose.yml"))
+
+
+def _fleet_mounts(service: dict) -> dict[str, Path]:
+    return {target: (FLEET / source).resolve() for source, target in
+            (v.split(":")[:2] for v in service.get("volumes", [])) if source.startswith(".")}
+
+
+def test_the_fleet_runs_postgres_minio_two_instances_dask_a_balancer_prometheus_and_grafana(fleet):
+    services = fleet["services"]
+    assert set(services) == {"couplingdx-1", "couplingdx-2", "couplingdx", "postgres", "minio", "minio-init",
+                             "dask-scheduler", "dask-worker", "prometheus", "grafana"}
+    seen: set[str] = set()
+
+    def visit(name: str, path: tuple[str, ...]) -> None:  # depends_on must not loop, and name real services
+        assert name in services and name not in path, f"depends_on cycle or unknown service: {path + (name,)}"
+        for dep in services[name].get("depends_on", []):
+            visit(dep, path + (name,))
+        seen.add(name)
+
+    for name in services:
+        visit(name, ())
+    for name, service in services.items():
+        for host in _fleet_mounts(service).values():
+            assert host.exists(), f"{name} mounts {host}, which is not in the repository"
+    assert services["dask-worker"]["deploy"]["replicas"] >= 2
+    extras = set(re.findall(r"^(\w+) = \[", (ROOT / "pyproject.toml").read_text(), flags=re.M))
+    build = services["couplingdx-1"]["build"]
+    assert (FLEET / build["context"] / build["dockerfile"]).resolve() == ROOT / "Dockerfile"
+    assert set(build["args"]["EXTRAS"].split(",")) == {"postgres", "s3", "dask"} <= extras
+    assert 'ARG EXTRAS' in (ROOT / "Dockerfile").read_text()
+    for name in ("dask-scheduler", "dask-worker"):  # the same image: workers run couplingdx's functions
+        assert services[name]["image"] == services["couplingdx-1"]["image"] and services[name]["build"] == build
+
+
+def test_each_instance_is_configured_for_the_shared_database_bucket_and_scheduler(fleet):
+    from service.settings import Settings
+
+    services = fleet["services"]
+    envs = [services[f"couplingdx-{k}"]["environment"] for k in (1, 2)]
+    assert envs[0] == envs[1] and services["couplingdx-1"]["volumes"] == services["couplingdx-2"]["volumes"]
+    env = envs[0]
+    settings = Settings(**{k.removeprefix("COUPLINGDX_").lower(): v for k, v in env.items()
+                           if k.startswith("COUPLINGDX_")})  # every variable is a real setting, with a legal value
+    db = urlparse(settings.database_url)
+    pg = services["postgres"]["environment"]
+    assert (db.hostname, db.port, db.path.strip("/")) == ("postgres", 5432, pg["POSTGRES_DB"])
+    assert (db.username, db.password) == (pg["POSTGRES_USER"], pg["POSTGRES_PASSWORD"])
+    assert pg["POSTGRES_USER"] in services["postgres"]["healthcheck"]["test"]
+    bucket = settings.blob_url.removeprefix("s3://").split("/")[0]
+    assert f"mc mb --ignore-existing fleet/{bucket}" in services["minio-init"]["entrypoint"][-1]
+    assert _container(settings.s3_endpoint_url) == ("minio", 9000)
+    minio = services["minio"]["environment"]
+    assert (env["AWS_ACCESS_KEY_ID"], env["AWS_SECRET_ACCESS_KEY"]) == (minio["MINIO_ROOT_USER"],
+                                                                       minio["MINIO_ROOT_PASSWORD"])
+    scheduler = services["dask-scheduler"]["entrypoint"]
+    assert _container(settings.dask_address.replace("tcp://", "http://")) == (
+        "dask-scheduler", int(scheduler[scheduler.index("--port") + 1]))
+    assert services["dask-worker"]["entrypoint"][2] == settings.dask_address
+    data = next(v for v in services["couplingdx-1"]["volumes"] if v.split(":")[1] == str(settings.data_dir))
+    assert data in services["dask-worker"]["volumes"]  # workers read libraries and uploads at the same paths
+    assert services["dask-worker"]["environment"]["COUPLINGDX_CACHE_DIR"] == str(settings.cache_dir)
+    assert str(settings.cache_dir).startswith(str(settings.data_dir))
+    for k in (1, 2):
+        depends = services[f"couplingdx-{k}"]["depends_on"]
+        assert depends["postgres"]["condition"] == "service_healthy"
+        assert depends["minio-init"]["condition"] == "service_completed_successfully"
+
+
+def test_the_balancer_spreads_over_both_instances_and_prometheus_scrapes_each(fleet):
+    services = fleet["services"]
+    balancer = services["couplingdx"]
+    conf = _fleet_mounts(balancer)["/etc/nginx/nginx.conf"].read_text()
+    upstream = re.search(r"upstream (\w+) \{(.*?)\}", conf, flags=re.S)
+    servers = set(re.findall(r"^\s*server ([\w.-]+:\d+)", upstream.group(2), flags=re.M))
+    port = services["couplingdx-1"]["environment"]["COUPLINGDX_PORT"]
+    assert servers == {f"couplingdx-1:{port}", f"couplingdx-2:{port}"}
+    assert f"proxy_pass http://{upstream.group(1)};" in conf
+    listen = re.search(r"listen (\d+);", conf).group(1)
+    assert balancer["ports"] == [f"{listen}:{listen}"]
+    limit = re.search(r"client_max_body_size (\d+)g;", conf).group(1)
+    from service.settings import Settings
+
+    assert int(limit) << 30 >= Settings().max_upload_bytes  # the service, not nginx, answers a too-large body
+    assert "proxy_request_buffering off;" in conf
+    config = _yaml(_fleet_mounts(services["prometheus"])["/etc/prometheus/prometheus.yml"])
+    (job,) = config["scrape_configs"]
+    assert set(job["static_configs"][0]["targets"]) == servers
+    grafana = _fleet_mounts(services["grafana"])
+    assert grafana["/etc/grafana/provisioning"] == DEPLOY / "grafana" / "provisioning"
+    sources = {d["uid"]: d for f in (DEPLOY / "grafana" / "provisioning" / "datasources").glob("*.yml")
+               for d in _yaml(f)["datasources"]}
+    assert _container(sources["couplingdx-api"]["url"])[0] == "couplingdx"  # the balancer's name
+    assert _container(sources["prometheus"]["url"])[0] in services
