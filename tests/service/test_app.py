@@ -255,22 +255,41 @@ def test_report_renders_in_headless_chromium(client, tmp_path):
     assert (colours.std(axis=0) > 0.05).all()  # not a blank page
 
 
+def _diagnose_both_ways(c) -> tuple[dict, list[dict]]:
+    """A record diagnosed at once and a batch file, as the service stores them (ids and times dropped)."""
+    r = c.post("/v1/machines/paper/diagnoses", content=npz_bytes(record()))
+    assert r.status_code == 200, r.text
+    batch = c.post("/v1/batches", files=[("files", (f"{k}.mcap", mcap_bytes(record(seed=k)), "x"))
+                                         for k in (3, 4)]).json()
+    batch = _wait_batch(c, batch)
+    assert batch["files_done"] == 2, batch
+    docs = [c.get(f"/v1/diagnoses/{row['id']}").json() for row in batch["results"]]
+    return _comparable(r.json()["diagnosis"]), [_comparable(d) for d in docs]
+
+
+def _comparable(doc):
+    """A stored diagnosis without what differs between any two runs: ids, times, links, wall-clock seconds."""
+    if isinstance(doc, dict):
+        return {k: _comparable(v) for k, v in doc.items() if k not in ("id", "created", "report_url", "wall_s")}
+    return [_comparable(v) for v in doc] if isinstance(doc, list) else doc
+
+
 @pytest.mark.slow
-def test_diagnoses_and_batches_run_on_a_dask_cluster(tmp_path):
+def test_diagnoses_and_batches_on_a_dask_cluster_equal_the_local_pools(tmp_path):
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                                  dashboard_address=None) as cluster:
-        settings = make_settings(tmp_path, dask_address=cluster.scheduler_address)
+    with TestClient(create_app(make_settings(tmp_path / "local"))) as c:
+        wait_ready(c)
+        local = _diagnose_both_ways(c)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:  # worker processes, as a fleet's are
+        settings = make_settings(tmp_path / "dask", dask_address=cluster.scheduler_address)
         with TestClient(create_app(settings)) as c:
             wait_ready(c)
-            r = c.post("/v1/machines/paper/diagnoses", content=npz_bytes(record()))
-            assert r.status_code == 200 and r.json()["diagnosis"]["condition"] == "combined_misalignment"
-            batch = c.post("/v1/batches", files=[("files", ("a.mcap", mcap_bytes(record(seed=3)), "x"))]).json()
-            deadline = time.monotonic() + 60
-            while batch["status"] != "done" and time.monotonic() < deadline:
-                time.sleep(0.2)
-                batch = c.get(f"/v1/batches/{batch['id']}").json()
-            assert batch["files_done"] == 1 and batch["results"][0]["condition"] == "combined_misalignment"
+            on_dask = _diagnose_both_ways(c)
+            ran = cluster.get_client().run(lambda dask_worker: dask_worker.state.executed_count)
+    assert local[0]["condition"] == "combined_misalignment"
+    assert on_dask == local  # the same documents, to the last digit
+    assert sum(ran.values()) > 0  # the work did go to the cluster's workers
 
 
 def _wait_batch(client, batch, timeout=60.0):
