@@ -98,7 +98,8 @@ def create_app(settings: Settings | None = None, *, data_dir_lock: int | None = 
         started = time.perf_counter()
         shared = settings.database_url is not None  # several instances may share the state: no lock of one's own
         lock = data_dir_lock if data_dir_lock is not None or shared else lock_data_dir(settings.data_dir)
-        repo = open_repository(settings.data_dir, database_url=settings.database_url, lease_s=settings.job_lease_s)
+        repo = open_repository(settings.data_dir, database_url=settings.database_url, lease_s=settings.job_lease_s,
+                               pool_size=settings.database_pool_size)
         blobs = open_blob_store(settings)
         # uploads a killed process left half-written (their requests failed); with other instances writing to
         # the same store, only those too old to belong to a request still running

@@ -21,6 +21,9 @@ class Settings(BaseSettings):
     """``postgresql://USER@HOST:PORT/DB``: keep the state in PostgreSQL (`service.postgres`) instead of the data
     directory's SQLite file, so that several instances, on one host or many, share one queue. Needs the
     ``postgres`` extra. Unset (the default): SQLite, one instance per data directory."""
+    database_pool_size: int = Field(10, ge=2, le=200)
+    """Most connections one instance opens to PostgreSQL (its job threads, heartbeat and request threads share
+    them)."""
     blob_url: str | None = None
     """``s3://BUCKET/PREFIX``: keep uploads in this S3-compatible bucket (`service.s3blobs`, the ``s3`` extra;
     credentials the usual way: ``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``, ...), cached in the data directory,

@@ -113,13 +113,14 @@ def lock_data_dir(data_dir: Path) -> int:
     return fd
 
 
-def open_repository(data_dir: Path, *, database_url: str | None = None, lease_s: float = 30.0) -> Repository:
+def open_repository(data_dir: Path, *, database_url: str | None = None, lease_s: float = 30.0,
+                    pool_size: int = 10) -> Repository:
     """The service's repository: PostgreSQL at ``database_url`` (`service.postgres`, several instances may
     share it), else the data directory's SQLite file (one instance, under the data directory's lock)."""
     if database_url:
         from service.postgres import PostgresRepository
 
-        return PostgresRepository(database_url, lease_s=lease_s)
+        return PostgresRepository(database_url, lease_s=lease_s, pool_size=pool_size)
     return SqliteRepository(data_dir / "couplingdx.sqlite", lease_s=lease_s)
 
 

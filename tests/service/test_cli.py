@@ -230,3 +230,36 @@ def test_serve_on_a_data_directory_in_use_exits_3_with_one_line(tmp_path):
         os.close(fd)
     assert result.returncode == 3 and len(result.stderr.splitlines()) == 1
     assert f"(pid {os.getpid()})" in json.loads(result.stderr)["msg"]
+
+
+def test_serve_on_a_database_it_cannot_reach_exits_3_with_one_line(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    url = "postgresql://nobody@127.0.0.1:1/none"  # nothing listens on port 1
+    result = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--data-dir", str(tmp_path / "data"),
+                             "--port", "1"], capture_output=True, text=True, timeout=60,
+                            env={**os.environ, "COUPLINGDX_DATABASE_URL": url,
+                                 "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    assert result.returncode == 3 and len(result.stderr.splitlines()) == 1, result.stderr
+    message = json.loads(result.stderr)["msg"]
+    assert "cannot reach the database '127.0.0.1:1/none'" in message and "nobody" not in message
+    assert not (tmp_path / "data").exists()  # nothing created
+
+
+def test_keys_go_to_the_postgres_database_when_the_service_uses_one(tmp_path, monkeypatch, capsys, postgres_url):
+    from service.postgres import PostgresRepository
+    from service.security import hash_key
+
+    monkeypatch.setenv("COUPLINGDX_DATABASE_URL", postgres_url)
+    monkeypatch.setenv("COUPLINGDX_DATA_DIR", str(tmp_path / "unused"))
+    assert main(["keys", "create", "--name", "grafana"]) == 0
+    out, err = capsys.readouterr()
+    assert "database '" in err and "postgres@" not in err and not (tmp_path / "unused").exists()
+    repo = PostgresRepository(postgres_url, pool_size=1)
+    try:
+        assert repo.key_exists(hash_key(out.strip()))
+        assert main(["keys", "revoke", "grafana"]) == 0 and not repo.key_exists(hash_key(out.strip()))
+    finally:
+        repo.close()
