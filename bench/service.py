@@ -12,6 +12,10 @@ directory and library cache (library grid: 2400-3600 rpm, the basis table every 
   build waited to start, in job slots (the median time one batch file takes);
 - renders a report once and fetches it 20 times (p50 of the stored page);
 - starts a second service on the same data directory and one on a port in use: time to exit code 3.
+``--instances N`` (issue 15) runs N instances on one PostgreSQL database (``--database-url``, default a fresh
+schema on the test server 127.0.0.1:5432/test, dropped afterwards) sharing one data directory; the load's
+clients are spread round-robin over the instances and the batch is posted to the first, diagnosed by all.
+Compare ``--instances 1`` with ``--instances 2`` (both on PostgreSQL) on the same cores.
 ``--first-start`` instead measures the README's first start: the default paper library (1386 points) built
 from an empty cache, to /readyz 200, with the service's progress lines.
 Targets (issues 6, 13): p99 <= 200 ms and >= 50 diagnoses/s at 8 clients on 2 cores, ingest within 2x of
@@ -22,6 +26,7 @@ a stored report in <= 300 ms p50; a failed start in < 2 s.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import os
@@ -33,6 +38,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -60,13 +66,13 @@ def _record(layout: SensorLayout, seconds: float, fs: float, seed: int):
     return rec
 
 
-def _load(base: str, body: bytes, clients: int, requests: int) -> tuple[float, list[float], int]:
+def _load(bases: list[str], body: bytes, clients: int, requests: int) -> tuple[float, list[float], int]:
     latencies: list[float] = []
     errors = [0]
     lock = threading.Lock()
     per_client = max(1, requests // clients)
 
-    def worker() -> None:
+    def worker(base: str) -> None:
         with httpx.Client(base_url=base, timeout=120) as c:
             for _ in range(per_client):
                 t0 = time.perf_counter()
@@ -76,7 +82,7 @@ def _load(base: str, body: bytes, clients: int, requests: int) -> tuple[float, l
                     latencies.append(dt)
                     errors[0] += r.status_code != 200
 
-    threads = [threading.Thread(target=worker) for _ in range(clients)]
+    threads = [threading.Thread(target=worker, args=(bases[k % len(bases)],)) for k in range(clients)]
     started = time.perf_counter()
     for t in threads:
         t.start()
@@ -260,20 +266,35 @@ def main() -> None:
                         help="sections to run (default all): load batch upload queue report failfast")
     parser.add_argument("--first-start", action="store_true", help="measure the first start instead (minutes)")
     parser.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto, h11, httptools)")
+    parser.add_argument("--instances", type=int, default=0,
+                        help="N instances on one PostgreSQL database (0: one instance on SQLite, the default)")
+    parser.add_argument("--database-url", default=None, help="PostgreSQL for --instances (default: a fresh schema "
+                        "on postgresql://postgres@127.0.0.1:5432/test)")
+    parser.add_argument("--cache-dir", default=None, help="library cache to reuse between runs (default: a fresh one)")
     args = parser.parse_args()
     if args.first_start:
         _first_start(args)
         return
-    port = _port()
-    base = f"http://127.0.0.1:{port}"
-    with tempfile.TemporaryDirectory() as tmp:
+    ports = [_port() for _ in range(max(1, args.instances))]
+    bases = [f"http://127.0.0.1:{port}" for port in ports]
+    port, base = ports[0], bases[0]
+    with tempfile.TemporaryDirectory() as tmp, _database(args) as database_url:
         env = {**os.environ, "COUPLINGDX_LIBRARY_OFFSET_MM": "0", "COUPLINGDX_LIBRARY_ANGLE_MRAD": "0",
                "COUPLINGDX_LIBRARY_UNBALANCE_KGM": "0", "COUPLINGDX_LOG_JSON": "true",
-               "COUPLINGDX_CACHE_DIR": str(Path(tmp) / "cache")}
+               "COUPLINGDX_CACHE_DIR": args.cache_dir or str(Path(tmp) / "cache")}
+        if database_url:
+            env["COUPLINGDX_DATABASE_URL"] = database_url
+            args.only = [section for section in args.only if section != "failfast"]  # no data-dir lock to refuse
         log = open(os.environ["BENCH_SERVICE_LOG"], "w") if os.environ.get("BENCH_SERVICE_LOG") else subprocess.DEVNULL  # noqa: SIM115
-        proc = _serve(port, Path(tmp) / "data", env, args.http, log)
+        procs = [_serve(port, Path(tmp) / "data", env, args.http, log)]
         try:
             print(f"service ready with its library in {_wait_ready(base, 600):.1f} s")
+            for other_port, other_base in zip(ports[1:], bases[1:], strict=True):  # the library is built: adopted
+                procs.append(_serve(other_port, Path(tmp) / "data", env, args.http, log))
+                print(f"another instance ready in {_wait_ready(other_base, 600):.1f} s")
+            if database_url:
+                print(f"{len(procs)} instance(s) on PostgreSQL, one data directory, {os.cpu_count()} cores, load "
+                      f"average {os.getloadavg()[0]:.1f}")
             rig = reference_rig()
             rec = _record(SensorLayout.lateral_only(rig), 2.0, 8000.0, 1)
             path = Path(tmp) / "rec.npz"
@@ -282,9 +303,9 @@ def main() -> None:
             if "load" in args.only:
                 print(f"typical record: {sum(c.kind != 'keyphasor' for c in rec.channels)} channels + keyphasor x "
                       f"{rec.n_samples} samples (NPZ, {len(body) / 1e6:.2f} MB)")
-                _load(base, body, 2, 8)  # warm-up
+                _load(bases, body, 2, 8)  # warm-up
                 for clients in (1, 8, 32):
-                    wall, lat, errors = _load(base, body, clients, args.requests)
+                    wall, lat, errors = _load(bases, body, clients, args.requests)
                     print(f"{clients:>2} clients: {len(lat) / wall:.1f} diagnoses/s, p50 "
                           f"{1e3 * statistics.median(lat):.0f} ms, p99 {1e3 * _pct(lat, 0.99):.0f} ms, errors {errors}")
             if "batch" in args.only:
@@ -318,8 +339,31 @@ def main() -> None:
             if "queue" in args.only:
                 _library_behind_batch_files(base, 10)
         finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(timeout=120)
+            for proc in procs:
+                proc.send_signal(signal.SIGTERM)
+            for proc in procs:
+                proc.wait(timeout=120)
+
+
+@contextlib.contextmanager
+def _database(args: argparse.Namespace) -> Iterator[str | None]:
+    """The PostgreSQL URL the instances share (None: SQLite); a fresh schema on the test server by default."""
+    if not args.instances:
+        yield None
+        return
+    if args.database_url:
+        yield args.database_url
+        return
+    import psycopg
+
+    server, schema = "postgresql://postgres@127.0.0.1:5432/test", f"bench_{os.getpid()}"
+    with psycopg.connect(server, autocommit=True) as conn:
+        conn.execute(f"CREATE SCHEMA {schema}")
+    try:
+        yield f"{server}?options=-csearch_path%3D{schema}"
+    finally:
+        with psycopg.connect(server, autocommit=True) as conn:
+            conn.execute(f"DROP SCHEMA {schema} CASCADE")
 
 
 if __name__ == "__main__":
