@@ -91,11 +91,13 @@ class BlobStore:
         return self.root / sha256[:2] / sha256[2:]
 
     def sweep_partial(self, *, min_age_s: float = 0.0) -> int:
-        """Remove the temporary files of uploads a killed process left half-written, last written at least
-        ``min_age_s`` ago; return how many. With 0, only safe while no upload runs (at start-up, under the data
-        directory's lock); instances sharing the store give an age no live request reaches."""
+        """Remove the temporary files of uploads (and downloads) a killed process left half-written, last written
+        at least ``min_age_s`` ago; return how many. With 0, only safe while no upload runs (at
+        start-up, under the data directory's lock); instances sharing the store give an age no live
+        request reaches."""
         cutoff = time.time() - min_age_s
-        stale = [path for path in self.root.glob(".upload-*") if min_age_s <= 0 or _mtime(path) < cutoff]
+        partial = [*self.root.glob(".upload-*"), *self.root.glob(".download-*")]  # .download-: service.s3blobs
+        stale = [path for path in partial if min_age_s <= 0 or _mtime(path) < cutoff]
         for path in stale:
             path.unlink(missing_ok=True)
         return len(stale)

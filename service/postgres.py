@@ -325,7 +325,8 @@ class PostgresRepository:
         return {(r["lane"], r["status"]): r["n"] for r in rows}
 
     def queue_depth(self) -> int:
-        return self._one("SELECT COUNT(*) AS n FROM jobs WHERE status IN ('queued','running')")["n"]  # type: ignore[index]
+        row = self._one("SELECT COUNT(*) AS n FROM jobs WHERE status IN ('queued','running')")
+        return row["n"] if row else 0
 
     # diagnoses
     def add_diagnosis(self, *, machine_id: str, doc: dict[str, Any], batch_id: str | None = None,

@@ -1,8 +1,10 @@
 """The repository interface: everything the service keeps in its database, whatever the backend.
 
-`service.storage.SqliteRepository` implements it on SQLite (WAL); another backend (PostgreSQL, issue 15)
-implements the same methods. Rows are plain dicts of JSON-able values. The one piece of policy a backend
-owns is **claiming a job** (`Repository.claim_job`), and it lives in that one method:
+`service.storage.SqliteRepository` implements it on SQLite (WAL), one instance per data directory;
+`service.postgres.PostgresRepository` on PostgreSQL, for several instances on one database
+(`service.storage.open_repository` chooses by the ``database_url`` setting). Rows are plain dicts of JSON-able
+values. The one piece of policy a backend owns is **claiming a job** (`Repository.claim_job`), and it lives in
+that one method:
 
 - a job is claimable when its status is ``queued`` and its ``not_before`` time has passed;
 - within its lane, the highest ``priority`` goes first, then the oldest (``created``);

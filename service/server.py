@@ -1,9 +1,10 @@
 """Run the service (``couplingdx serve``): fail fast when it cannot start, then uvicorn with JSON logs.
 
 Before anything is imported, opened or queued, the data directory's lock is taken (not with a PostgreSQL
-``database_url``: then several instances share the state) and the listening socket bound: a second service on the same data directory, or a port in use, ends the command within a
-second or two, with one line and exit code 3, and nothing changed on disk. Only then is the app built
-and handed the lock and the socket.
+``database_url``: then several instances share the state, and the database is asked to answer instead) and the
+listening socket bound: a second service on the same data directory, a port in use, or a database that does
+not answer, ends the command within seconds, with one line and exit code 3, and nothing changed on disk. Only
+then is the app built and handed the lock and the socket.
 """
 
 from __future__ import annotations

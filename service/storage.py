@@ -1,7 +1,8 @@
 """Persistence on SQLite (WAL): machines, libraries, uploads, batches, jobs, diagnoses, reports and API keys.
 
 `SqliteRepository` implements `service.repository.Repository`; the schema evolves by numbered migrations
-(``PRAGMA user_version``), so a data directory written by an older version opens as it is. Uploads
+(``PRAGMA user_version``), so a data directory written by an older version opens as it is. For several
+instances, `open_repository` gives `service.postgres.PostgresRepository` instead. Uploads
 themselves live in the blob store (`service.blobs`).
 """
 

@@ -266,3 +266,20 @@ def test_postgres_refuses_a_schema_newer_than_the_code(postgres_repo, postgres_u
         conn.execute("INSERT INTO schema_version VALUES (999, '0999_future.sql', 0)")
     with pytest.raises(RuntimeError, match="newer than this code"):
         postgres_repo()
+
+
+def test_both_backends_implement_every_method_of_the_interface_with_its_signature():
+    import inspect
+
+    from service.postgres import PostgresRepository
+    from service.repository import Repository
+    from service.storage import SqliteRepository
+
+    methods = [name for name, value in vars(Repository).items() if callable(value) and not name.startswith("_")]
+    assert len(methods) > 30 and "renew_leases" in methods
+    for backend in (SqliteRepository, PostgresRepository):
+        for name in methods:
+            wanted = inspect.signature(getattr(Repository, name))
+            got = inspect.signature(getattr(backend, name))
+            assert list(got.parameters) == list(wanted.parameters), f"{backend.__name__}.{name}{got} != {wanted}"
+            assert [p.kind for p in got.parameters.values()] == [p.kind for p in wanted.parameters.values()]
