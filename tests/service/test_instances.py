@@ -77,9 +77,11 @@ def test_two_instances_share_a_batch_and_one_killed_mid_batch_loses_and_duplicat
         assert held and 0 < done < N_FILES, f"the kill did not land mid-batch ({done} done, {len(held)} held)"
 
         state: dict = {}
-        while time.monotonic() < killed_at + LEASE_S + 60:
+        while time.monotonic() < killed_at + LEASE_S + 60:  # every file's results in, every job ended
             state = httpx.get(f"{survivor_url}/v1/batches/{batch['id']}", timeout=5).json()
-            if state["status"] == "done":
+            # (a file the victim finished but did not mark done counts as done in the batch at once; its job
+            # ends when the survivor has run it again, after the lease)
+            if state["status"] == "done" and all(j["status"] == "done" for j in _jobs(postgres_url, batch["id"])):
                 break
             time.sleep(0.1)
         finished_s = time.monotonic() - killed_at
