@@ -225,6 +225,17 @@ def test_each_instance_is_configured_for_the_shared_database_bucket_and_schedule
         assert depends["minio-init"]["condition"] == "service_completed_successfully"
 
 
+def test_gauges_read_from_the_shared_database_show_one_series_however_many_instances_export_them():
+    """Every instance of a fleet exports the per-machine and job gauges, read from the one database: the
+    dashboard folds the copies (max without instance), so a fleet draws one line per machine, not one each."""
+    queries = [t["expr"] for _, t in _targets(_dashboard()) if "expr" in t]
+    shared = [q for q in queries if re.search(r"couplingdx_(machine_|jobs\b)", q)]
+    assert len(shared) >= 10
+    for query in shared:
+        for name in re.findall(r"couplingdx_(?:machine_[a-z_]+|jobs)\b(?:\{[^}]*\})?", query):
+            assert f"max without (instance, job) ({name})" in query, query
+
+
 def test_the_balancer_spreads_over_both_instances_and_prometheus_scrapes_each(fleet):
     services = fleet["services"]
     balancer = services["couplingdx"]
