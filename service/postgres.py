@@ -32,6 +32,10 @@ MIGRATIONS_PACKAGE = "service.migrations.postgres"
 MIGRATION_LOCK = 0x636F75706C  # pg_advisory_xact_lock key: "coupl"
 SUMMARY_COLUMNS = ("id, machine_id, batch_id, created, condition, confidence, offset_m, angle_rad, offset_low_m, "
                    "offset_high_m, angle_low_rad, angle_high_rad, zone")
+NOT_TAKEN = " AND status IN ('queued', 'running') AND NOT (status='running' AND claimed_by IS DISTINCT FROM %s)"
+"""A job's end, retry or parking by this owner: not once it has ended, nor once another owner has taken it
+(this owner's lease ran out meanwhile). Work done under a lost lease is kept (results are idempotent), but
+its owner no longer changes the job's state."""
 DB_NOW = "extract(epoch from clock_timestamp())"
 """The database's clock in unix seconds: leases are set and judged by it alone."""
 
@@ -260,22 +264,24 @@ class PostgresRepository:
                    result: dict[str, Any] | None = None) -> None:
         now = time.time()
         self._run("UPDATE jobs SET status=%s, error=COALESCE(%s, error), result=%s, finished=%s, updated=%s, "
-                  "progress=CASE WHEN %s='done' THEN 1 ELSE progress END, lease_until=NULL WHERE id=%s",
-                  (status, error, json.dumps(result) if result is not None else None, now, now, status, job_id))
+                  f"progress=CASE WHEN %s='done' THEN 1 ELSE progress END, lease_until=NULL WHERE id=%s{NOT_TAKEN}",
+                  (status, error, json.dumps(result) if result is not None else None, now, now, status, job_id,
+                   self.owner))
 
     def retry_job(self, job_id: str, *, error: str, not_before: float) -> None:
         self._run("UPDATE jobs SET status='queued', error=%s, not_before=%s, updated=%s, lease_until=NULL "
-                  "WHERE id=%s", (error, not_before, time.time(), job_id))
+                  f"WHERE id=%s{NOT_TAKEN}", (error, not_before, time.time(), job_id, self.owner))
         self.jobs_added.set()
 
     def park_job(self, job_id: str, *, waiting_for: str, not_before: float) -> None:
         self._run("UPDATE jobs SET status='queued', attempts=GREATEST(attempts-1, 0), waiting_for=%s, "
-                  "not_before=%s, updated=%s, lease_until=NULL WHERE id=%s",
-                  (waiting_for, not_before, time.time(), job_id))
+                  f"not_before=%s, updated=%s, lease_until=NULL WHERE id=%s{NOT_TAKEN}",
+                  (waiting_for, not_before, time.time(), job_id, self.owner))
 
     def release_job(self, job_id: str) -> None:
         self._run("UPDATE jobs SET status='queued', attempts=GREATEST(attempts-1, 0), not_before=0, updated=%s, "
-                  "lease_until=NULL WHERE id=%s AND status='running'", (time.time(), job_id))
+                  "lease_until=NULL WHERE id=%s AND status='running' AND claimed_by=%s",
+                  (time.time(), job_id, self.owner))
 
     def wake_jobs(self, waiting_for: str) -> int:
         woken = self._run("UPDATE jobs SET not_before=0, waiting_for=NULL, updated=%s "

@@ -16,6 +16,9 @@ that one method:
   runs. A job whose lease ran out has lost its claimer: `Repository.resume_interrupted_jobs` queues it again.
   On SQLite the data directory's lock also proves every other claimer gone, so their jobs are queued again at
   once; on PostgreSQL other instances are alive and only expired leases count.
+- ending, retrying, parking or releasing a job (`Repository.finish_job`, ...) is the claimer's: it changes
+  nothing once the job has ended or another owner has claimed it (the first owner's lease ran out while it
+  still worked: what it stored stays, results being idempotent, but the job is the new owner's).
 
 Lanes keep kinds of work apart: library builds have a lane of their own, so they never wait behind batch
 files, and batch files never wait behind a build.

@@ -88,6 +88,10 @@ MIGRATIONS: tuple[str, ...] = (
     """,
 )
 
+NOT_TAKEN = " AND status IN ('queued', 'running') AND NOT (status='running' AND claimed_by IS NOT ?)"
+"""A job's end, retry or parking by this owner: not once it has ended, nor once another owner has taken it
+(this owner's lease ran out meanwhile)."""
+
 SUMMARY_COLUMNS = ("id, machine_id, batch_id, created, condition, confidence, offset_m, angle_rad, offset_low_m, "
                    "offset_high_m, angle_low_rad, angle_high_rad, zone")
 
@@ -349,24 +353,25 @@ class SqliteRepository:
         now = time.time()
         with self._tx() as db:
             db.execute("UPDATE jobs SET status=?, error=COALESCE(?, error), result=?, finished=?, updated=?, "
-                       "progress=CASE WHEN ?='done' THEN 1 ELSE progress END WHERE id=?",
-                       (status, error, json.dumps(result) if result is not None else None, now, now, status, job_id))
+                       f"progress=CASE WHEN ?='done' THEN 1 ELSE progress END WHERE id=?{NOT_TAKEN}",
+                       (status, error, json.dumps(result) if result is not None else None, now, now, status, job_id,
+                        self.owner))
 
     def retry_job(self, job_id: str, *, error: str, not_before: float) -> None:
         with self._tx() as db:
-            db.execute("UPDATE jobs SET status='queued', error=?, not_before=?, updated=? WHERE id=?",
-                       (error, not_before, time.time(), job_id))
+            db.execute(f"UPDATE jobs SET status='queued', error=?, not_before=?, updated=? WHERE id=?{NOT_TAKEN}",
+                       (error, not_before, time.time(), job_id, self.owner))
         self.jobs_added.set()
 
     def park_job(self, job_id: str, *, waiting_for: str, not_before: float) -> None:
         with self._tx() as db:
             db.execute("UPDATE jobs SET status='queued', attempts=MAX(attempts-1, 0), waiting_for=?, not_before=?, "
-                       "updated=? WHERE id=?", (waiting_for, not_before, time.time(), job_id))
+                       f"updated=? WHERE id=?{NOT_TAKEN}", (waiting_for, not_before, time.time(), job_id, self.owner))
 
     def release_job(self, job_id: str) -> None:
         with self._tx() as db:
             db.execute("UPDATE jobs SET status='queued', attempts=MAX(attempts-1, 0), not_before=0, updated=? "
-                       "WHERE id=? AND status='running'", (time.time(), job_id))
+                       "WHERE id=? AND status='running' AND claimed_by IS ?", (time.time(), job_id, self.owner))
 
     def wake_jobs(self, waiting_for: str) -> int:
         with self._tx() as db:

@@ -194,6 +194,24 @@ def test_a_claim_is_a_lease_its_owner_renews_and_an_expired_one_goes_back_to_the
     assert again["id"] == job_id and again["attempts"] == 2 and again["claimed_by"] == other.owner
 
 
+def test_an_owner_whose_lease_ran_out_no_longer_changes_the_job_another_has_taken(open_repo):
+    slow, other = open_repo(lease_s=0.0), open_repo()  # slow: paused past its lease (not dead)
+    job_id = slow.add_job("batch_file", {}, lane="batch")
+    slow.claim_job("batch")
+    assert other.resume_interrupted_jobs()[0] == 1 and other.claim_job("batch")["id"] == job_id
+    slow.retry_job(job_id, error="attempt 1 failed", not_before=0)  # would queue it while the other runs it
+    slow.park_job(job_id, waiting_for="h", not_before=0)
+    slow.release_job(job_id)
+    slow.finish_job(job_id, status="failed", error="late")
+    job = other.job(job_id)
+    assert (job["status"], job["claimed_by"], job["error"]) == ("running", other.owner, None)
+    other.finish_job(job_id, status="done", result={"ok": True})
+    assert other.job(job_id)["status"] == "done"
+    slow.finish_job(job_id, status="failed", error="later still")  # an ended job stays as it ended
+    slow.retry_job(job_id, error="later still", not_before=0)
+    assert other.job(job_id)["status"] == "done" and other.job(job_id)["error"] is None
+
+
 def repo_status(repo, job_id: str) -> str:
     return repo.job(job_id)["status"]
 
