@@ -103,3 +103,29 @@ def test_two_instances_share_a_batch_and_one_killed_mid_batch_loses_and_duplicat
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 proc.wait(timeout=30)
+
+
+def test_two_apps_on_one_database_see_one_state(tmp_path, postgres_url):
+    """In-process: what one instance accepts, the other reports (machines, diagnoses, batches, jobs, reports)."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from tests.service.conftest import make_settings, npz_bytes, wait_ready
+    from tests.service.test_app import _wait_batch
+
+    settings = make_settings(tmp_path, database_url=postgres_url, job_workers=1)  # one data directory: no lock
+    with TestClient(create_app(settings)) as one, TestClient(create_app(settings)) as two:
+        wait_ready(one)
+        wait_ready(two)
+        dx = one.post("/v1/machines/paper/diagnoses", content=npz_bytes(record())).json()
+        assert two.get(f"/v1/diagnoses/{dx['id']}").json()["diagnosis"] == dx["diagnosis"]
+        assert two.get(dx["report_url"]).status_code == 200
+        files = [("files", (f"r{k}.mcap", mcap_bytes(record(seed=k, duration_s=0.5)), "x")) for k in range(4)]
+        batch = _wait_batch(two, one.post("/v1/batches", files=files).json())
+        assert batch["files_done"] == 4 and one.get(f"/v1/batches/{batch['id']}").json() == batch
+        jobs = {j["id"] for j in one.get("/v1/jobs", params={"lane": "batch"}).json()["data"]}
+        assert jobs == {j["id"] for j in two.get("/v1/jobs", params={"lane": "batch"}).json()["data"]}
+        assert len(jobs) == 4
+        listed = two.get("/v1/machines/paper/diagnoses").json()
+        assert listed["count"] == 5
+        assert "couplingdx_machine_confidence" in one.get("/metrics").text
