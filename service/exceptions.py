@@ -7,6 +7,7 @@ __all__ = [
     "BodyTooLarge",
     "Conflict",
     "DataDirLocked",
+    "DatabaseUnavailable",
     "JobFailed",
     "JobStopped",
     "LibraryNotReady",
@@ -73,3 +74,7 @@ class JobStopped(ServiceError, RuntimeError):
 
 class BlobCorrupt(JobFailed):
     """A stored blob whose content does not hash to its address: another attempt would read the same bytes."""
+
+
+class DatabaseUnavailable(ServiceError, ConnectionError):
+    """The PostgreSQL database cannot be used: not reachable, refused, or psycopg is not installed."""

@@ -24,9 +24,9 @@ import uuid
 from importlib import resources
 from typing import Any
 
-from service.exceptions import Conflict
+from service.exceptions import Conflict, DatabaseUnavailable
 
-__all__ = ["MIGRATIONS_PACKAGE", "PostgresRepository", "apply_migrations", "migrations"]
+__all__ = ["MIGRATIONS_PACKAGE", "PostgresRepository", "apply_migrations", "database_problem", "migrations"]
 
 MIGRATIONS_PACKAGE = "service.migrations.postgres"
 MIGRATION_LOCK = 0x636F75706C  # pg_advisory_xact_lock key: "coupl"
@@ -71,6 +71,22 @@ def apply_migrations(conn: Any, *, upto: int | None = None) -> tuple[int, int]:
     return before, after
 
 
+def database_problem(url: str, *, timeout_s: int = 5) -> str | None:
+    """Why the service could not use the PostgreSQL database at ``url`` (one line), or None if it can."""
+    try:
+        import psycopg
+        import psycopg_pool  # noqa: F401 - the repository's pool
+    except ImportError:
+        return "COUPLINGDX_DATABASE_URL needs the 'postgres' extra: pip install 'couplingdx[postgres]'"
+    try:
+        with psycopg.connect(url, connect_timeout=timeout_s) as conn:
+            conn.execute("SELECT 1")
+    except psycopg.Error as exc:
+        lines = str(exc).strip().splitlines()
+        return f"cannot reach the database {url.rsplit('@', 1)[-1]!r}: {lines[0] if lines else type(exc).__name__}"
+    return None
+
+
 def _job(row: dict[str, Any] | None) -> dict[str, Any] | None:
     if row is None:
         return None
@@ -88,6 +104,9 @@ class PostgresRepository:
     """All SQL for PostgreSQL; every method runs one short transaction on a pooled connection (thread-safe)."""
 
     def __init__(self, url: str, *, lease_s: float = 30.0, pool_size: int = 8, owner: str | None = None) -> None:
+        problem = database_problem(url)
+        if problem:  # at once, in one line, rather than the pool's timeout
+            raise DatabaseUnavailable(problem)
         from psycopg.rows import dict_row
         from psycopg_pool import ConnectionPool
 

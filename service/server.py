@@ -20,7 +20,7 @@ from typing import Any
 from service.exceptions import DataDirLocked
 from service.settings import Settings
 
-__all__ = ["EXIT_CANNOT_START", "bind_socket", "database_problem", "serve"]
+__all__ = ["EXIT_CANNOT_START", "bind_socket", "serve"]
 
 EXIT_CANNOT_START = 3
 log = logging.getLogger("couplingdx.service")
@@ -44,22 +44,6 @@ def bind_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
-def database_problem(url: str, *, timeout_s: int = 5) -> str | None:
-    """Why the service could not use the PostgreSQL database at ``url`` (one line), or None if it can."""
-    try:
-        import psycopg
-        import psycopg_pool  # noqa: F401 - the repository's pool
-    except ImportError:
-        return "COUPLINGDX_DATABASE_URL needs the 'postgres' extra: pip install 'couplingdx[postgres]'"
-    try:
-        with psycopg.connect(url, connect_timeout=timeout_s) as conn:
-            conn.execute("SELECT 1")
-    except psycopg.Error as exc:
-        lines = str(exc).strip().splitlines()
-        return f"cannot reach the database {url.rsplit('@', 1)[-1]!r}: {lines[-1] if lines else type(exc).__name__}"
-    return None
-
-
 def _fatal(settings: Settings, message: str, **extra: Any) -> int:
     if settings.log_json:
         print(json.dumps({"t": round(time.time(), 3), "level": "CRITICAL", "logger": "couplingdx.service",
@@ -75,6 +59,8 @@ def serve(settings: Settings, *, http: str = "auto") -> int:
     from service.storage import lock_data_dir
 
     if settings.database_url:
+        from service.postgres import database_problem
+
         problem = database_problem(settings.database_url)
         if problem:
             return _fatal(settings, problem, database=settings.database_url.rsplit("@", 1)[-1])

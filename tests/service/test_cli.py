@@ -263,3 +263,14 @@ def test_keys_go_to_the_postgres_database_when_the_service_uses_one(tmp_path, mo
         assert main(["keys", "revoke", "grafana"]) == 0 and not repo.key_exists(hash_key(out.strip()))
     finally:
         repo.close()
+
+
+def test_keys_on_a_database_it_cannot_reach_is_one_line_and_exit_2_at_once(tmp_path, monkeypatch, capsys):
+    import time
+
+    monkeypatch.setenv("COUPLINGDX_DATABASE_URL", "postgresql://nobody:secret@127.0.0.1:1/none")
+    started = time.monotonic()
+    assert main(["keys", "list"]) == 2
+    err = capsys.readouterr().err
+    assert time.monotonic() - started < 10  # not the connection pool's 30 s timeout
+    assert err.count("\n") == 1 and "cannot reach the database '127.0.0.1:1/none'" in err and "secret" not in err
