@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 __all__ = [
+    "BlobCorrupt",
     "BodyTooLarge",
     "Conflict",
     "DataDirLocked",
+    "DatabaseUnavailable",
     "JobFailed",
     "JobStopped",
     "LibraryNotReady",
@@ -68,3 +70,11 @@ class JobFailed(ServiceError, RuntimeError):
 
 class JobStopped(ServiceError, RuntimeError):
     """The service is stopping: the job goes back to the queue without using up an attempt."""
+
+
+class BlobCorrupt(JobFailed):
+    """A stored blob whose content does not hash to its address: another attempt would read the same bytes."""
+
+
+class DatabaseUnavailable(ServiceError, ConnectionError):
+    """The PostgreSQL database cannot be used: not reachable, refused, or psycopg is not installed."""
