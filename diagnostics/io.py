@@ -13,6 +13,12 @@ document plus one array per channel), ``mcap`` (`diagnostics.mcap`; possibly sev
 The header's first column is the time in seconds (uniformly sampled); every other column is
 ``name:kind:station:unit[:probe_angle_deg]`` (station may be empty, e.g. for a keyphasor).
 
+Measurement points (`diagnostics.points`, ``points=``): given a machine's points, a signal may name just
+its point: a CSV column by the point's name or tag (``time_s,K101-DE-X,K101-DE-Y``), a JSON/NPZ channel by
+``point`` (or ``name``), an MCAP topic by the point's topics or patterns (or its last segment). The point
+gives kind, station, direction and unit or sensitivity; where the signal's own metadata disagrees, a
+warning says so. Signals naming no point are listed in one warning and not used.
+
 Memory is bounded for every format, and checked before anything large is allocated: ``max_samples``
 (all channels of all records of the file) and ``max_channels`` limit what a read may produce, and the
 file's size may not exceed what that many samples could need in any format (`ReadLimits.max_bytes`).
@@ -42,6 +48,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from diagnostics.errors import RecordFormatError
+from diagnostics.points import PointSet, unknown_warning
 from diagnostics.records import DEFAULT_MAX_CHANNELS, DEFAULT_MAX_SAMPLES, Record
 
 __all__ = ["FORMATS", "FormatHandler", "ReadLimits", "read", "read_all"]
@@ -90,7 +97,54 @@ class FormatHandler:
 
     name: str
     is_format: Callable[[bytes], bool]
-    read: Callable[[bytes, ReadLimits], list[Record]]
+    read: Callable[[bytes, ReadLimits, PointSet], list[Record]]
+
+
+NO_POINTS = PointSet()
+
+
+def _map_channels(docs: list[dict[str, Any]], samples: list[np.ndarray], points: PointSet, what: str
+                  ) -> tuple[list[dict[str, Any]], list[np.ndarray], list[str]]:
+    """The channels of a record mapped to the machine's points (module docstring); unchanged without points."""
+    if not points:
+        return docs, samples, []
+    out_docs, out_samples, notes, unknown = [], [], [], []
+    for doc, data in zip(docs, samples, strict=True):
+        label = str(doc.get("point") or doc.get("name") or "")
+        own = {k: doc.get(k) for k in ("kind", "station", "unit", "probe_angle_deg")}
+        resolved, disagreements = points.resolve(label, own)
+        if resolved is None:
+            unknown.append(label)
+            continue
+        notes.extend(disagreements)
+        out_docs.append(resolved.doc)
+        out_samples.append(data if resolved.factor == 1.0 else np.asarray(data, dtype=float) * resolved.factor)
+    if unknown:
+        notes.append(unknown_warning(unknown, what))
+    if not out_docs:
+        raise RecordFormatError(f"no signal of the record names a measurement point of the machine "
+                                f"({', '.join(repr(u) for u in unknown)}; the points are "
+                                f"{', '.join(p.name for p in points.points)})")
+    names = [d["name"] for d in out_docs]
+    if len(set(names)) != len(names):
+        raise RecordFormatError(f"two signals of the record name the same point: {names}")
+    return out_docs, out_samples, notes
+
+
+def _record(doc: dict[str, Any], samples: list[np.ndarray] | None, points: PointSet, what: str) -> Record:
+    """`Record.from_json_dict`, after mapping the channels to points when there are points."""
+    if not points:
+        return Record.from_json_dict(doc, samples=samples)
+    channels = doc.get("channels")
+    if not isinstance(channels, list) or not all(isinstance(c, dict) for c in channels):
+        raise RecordFormatError("channels must be a list of objects")
+    if samples is None:
+        try:
+            samples = [np.array(c["samples"], dtype=float) for c in channels]
+        except (KeyError, TypeError, ValueError, OverflowError):
+            raise RecordFormatError("every channel needs samples, a list of numbers") from None
+    docs, samples, notes = _map_channels(channels, samples, points, what)
+    return Record.from_json_dict({**doc, "channels": docs}, samples=samples, warnings=notes)
 
 
 def _is_json(head: bytes) -> bool:
@@ -113,7 +167,7 @@ def _is_mcap(head: bytes) -> bool:
 
 # --- JSON ---
 
-def _read_json(data: bytes, limits: ReadLimits) -> list[Record]:
+def _read_json(data: bytes, limits: ReadLimits, points: PointSet = NO_POINTS) -> list[Record]:
     separators = data.count(b",")
     if separators > limits.max_samples + 64 * limits.max_channels + 100_000:
         raise RecordFormatError(f"the JSON record has {separators} separators, more than max_samples="
@@ -129,7 +183,7 @@ def _read_json(data: bytes, limits: ReadLimits) -> list[Record]:
         limits.check_channels(len(channels), "the JSON record")
         limits.check_samples(sum(len(c["samples"]) for c in channels
                                  if isinstance(c, dict) and isinstance(c.get("samples"), list)), "the JSON record")
-    return [Record.from_json_dict(doc)]
+    return [_record(doc, None, points, "channels")]
 
 
 # --- NPZ ---
@@ -190,7 +244,7 @@ def _npz_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, *, kinds: str, max_i
     return np.frombuffer(raw, dtype=dtype).reshape(shape)
 
 
-def _read_npz(data: bytes, limits: ReadLimits) -> list[Record]:
+def _read_npz(data: bytes, limits: ReadLimits, points: PointSet = NO_POINTS) -> list[Record]:
     _check_zip_directory(data, limits)
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as zf:
@@ -222,12 +276,12 @@ def _read_npz(data: bytes, limits: ReadLimits) -> list[Record]:
     except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, TypeError, NotImplementedError,
             RuntimeError, zlib.error, struct.error) as exc:
         raise RecordFormatError(f"NPZ record is corrupt or truncated: {exc}") from None
-    return [Record.from_json_dict(doc, samples=samples)]
+    return [_record(doc, samples, points, "channels")]
 
 
 # --- CSV ---
 
-def _read_csv(data: bytes, limits: ReadLimits) -> list[Record]:
+def _read_csv(data: bytes, limits: ReadLimits, points: PointSet = NO_POINTS) -> list[Record]:
     meta: dict[str, str] = {}
     pos, header = 0, None
     while pos < len(data):  # comment lines, then the header: the rest is numbers only
@@ -272,9 +326,13 @@ def _read_csv(data: bytes, limits: ReadLimits) -> list[Record]:
     channels = []
     for k, column in enumerate(header[1:], start=1):
         parts = column.split(":")
+        if points and len(parts) == 1:
+            channels.append({"name": column.strip()})
+            continue
         if len(parts) not in (4, 5):
             raise RecordFormatError(
-                f"CSV column {k + 1} header {column!r} must be name:kind:station:unit[:probe_angle_deg]")
+                f"CSV column {k + 1} header {column!r} must be name:kind:station:unit[:probe_angle_deg]"
+                + ("" if points else ", or name a measurement point of the machine (register its points)"))
         name, kind, station, unit = parts[:4]
         try:
             doc = {"name": name, "kind": kind, "unit": unit, "station": int(station) if station else None}
@@ -291,15 +349,16 @@ def _read_csv(data: bytes, limits: ReadLimits) -> list[Record]:
         raise RecordFormatError(f"CSV comment speed_hz={speed!r} is not a number") from None
     doc = {"machine_id": meta.get("machine_id", ""), "sample_rate_hz": 1.0 / float(dt.mean()),
            "speed_hz": speed_hz, "channels": channels}
-    return [Record.from_json_dict(doc, samples=[table[:, k] for k in range(1, width)])]
+    return [_record(doc, [table[:, k] for k in range(1, width)], points, "CSV column(s)")]
 
 
 # --- MCAP ---
 
-def _read_mcap(data: bytes, limits: ReadLimits) -> list[Record]:
+def _read_mcap(data: bytes, limits: ReadLimits, points: PointSet = NO_POINTS) -> list[Record]:
     from diagnostics.mcap import read_mcap
 
-    return list(read_mcap(data, max_samples=limits.max_samples, max_channels=limits.max_channels).records)
+    return list(read_mcap(data, max_samples=limits.max_samples, max_channels=limits.max_channels,
+                          points=points).records)
 
 
 FORMATS: dict[str, FormatHandler] = {
@@ -338,20 +397,21 @@ def _bytes(src: Source, limit: int) -> bytes:
 
 
 def read(src: Source, format: str | None = None, *, max_samples: int = DEFAULT_MAX_SAMPLES,
-         max_channels: int = DEFAULT_MAX_CHANNELS) -> Record:
+         max_channels: int = DEFAULT_MAX_CHANNELS, points: PointSet = NO_POINTS) -> Record:
     """Read the one record of a file (path, bytes or binary stream); sniff the format unless ``format`` names it."""
-    records = read_all(src, format, max_samples=max_samples, max_channels=max_channels)
+    records = read_all(src, format, max_samples=max_samples, max_channels=max_channels, points=points)
     if len(records) != 1:
         raise RecordFormatError(f"the file holds {len(records)} records (machines or time windows): read them all")
     return records[0]
 
 
 def read_all(src: Source, format: str | None = None, *, max_samples: int = DEFAULT_MAX_SAMPLES,
-             max_channels: int = DEFAULT_MAX_CHANNELS) -> list[Record]:
+             max_channels: int = DEFAULT_MAX_CHANNELS, points: PointSet = NO_POINTS) -> list[Record]:
     """Read every record of a file; MCAP files hold one per machine and contiguous time window.
 
     ``max_samples`` bounds the samples of the whole file (every channel of every record) and
     ``max_channels`` the channels of one record; both are checked before the samples are allocated.
+    ``points`` are the machine's measurement points, which the record's signals may name (module docstring).
     """
     limits = ReadLimits(max_samples=max_samples, max_channels=max_channels)
     if format is not None and format not in FORMATS:
@@ -360,8 +420,8 @@ def read_all(src: Source, format: str | None = None, *, max_samples: int = DEFAU
     if not data or data.isspace():
         raise RecordFormatError("the record file is empty")
     if format is not None:
-        return FORMATS[format].read(data, limits)
+        return FORMATS[format].read(data, limits, points)
     for handler in FORMATS.values():
         if handler.is_format(data[:4096]):
-            return handler.read(data, limits)
+            return handler.read(data, limits, points)
     raise RecordFormatError(f"unrecognised record format: supported are {', '.join(FORMATS)} (see the README)")

@@ -4,7 +4,10 @@ The diagnostics need a few facts that no record carries and that a vibration eng
 per machine: the speed range it runs in (the spectral speed search stays inside it), where the
 keyphasor probe sits and which way the shaft turns (they fix the phase of every order and the sense of
 the y axis), and a reference (slow-roll or cold) static reading per proximity probe (without it the
-static gap says little about the centreline, see `DiagnosticsConfig.gap_uncertainty_m`).
+static gap says little about the centreline, see `DiagnosticsConfig.gap_uncertainty_m`); its measurement
+points (`diagnostics.points`: what each sensor is, where, in which unit or sensitivity, with its reference
+gap), so records need only name them; and the diametral clearance of the bearing at a probe station, which
+bounds the centreline plot.
 
 Conventions: angles are measured from the vertical x axis towards the horizontal y axis. The model's
 shaft turns from x towards y (`rotation="x_to_y"`); a machine turning the other way is mirrored at the
@@ -19,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from diagnostics.errors import RecordFormatError
+from diagnostics.points import PointSet
 
 __all__ = ["MACHINE_FIELDS", "ROTATIONS", "MachineContext", "Rotation"]
 
@@ -44,8 +48,17 @@ class MachineContext:
     """Uncertainty of an unreferenced static reading (m); None: the configuration's default."""
     coupling_stations: tuple[int, ...] = ()
     """Mesh stations of the machine's couplings (from the rig; the model-free rules look near them)."""
+    points: PointSet = field(default_factory=PointSet)
+    """The machine's measurement points; their reference gaps join `reference_gaps_m` (which wins)."""
+    clearances_m: Mapping[int, float] = field(default_factory=dict)
+    """Diametral bearing clearance (m) at a probe station: the circle of the centreline plot."""
 
     def __post_init__(self) -> None:
+        if self.points:
+            object.__setattr__(self, "reference_gaps_m", {**self.points.reference_gaps_m(), **self.reference_gaps_m})
+        for station, clearance in self.clearances_m.items():
+            if not (math.isfinite(clearance) and clearance > 0):
+                raise RecordFormatError(f"clearances_m[{station}]={clearance} must be a finite number > 0")
         if self.speed_range_hz is not None:
             low, high = self.speed_range_hz
             if not (math.isfinite(low) and math.isfinite(high) and 0 < low < high):
@@ -95,6 +108,13 @@ class MachineContext:
                     kwargs[name.replace("_um", "_m")] = float(doc[name]) * 1e-6
             if "coupling_stations" in doc:
                 kwargs["coupling_stations"] = tuple(int(s) for s in doc["coupling_stations"])
+            if "bearing_clearances_um" in doc:
+                clearances = doc["bearing_clearances_um"]
+                if not isinstance(clearances, Mapping):
+                    raise TypeError("bearing_clearances_um must map stations to micrometres (diametral)")
+                kwargs["clearances_m"] = {int(k): float(v) * 1e-6 for k, v in clearances.items()}
+            if "points" in doc:
+                kwargs["points"] = PointSet.from_list(doc["points"], source=f"{source}: points")
         except (TypeError, ValueError) as exc:
             raise RecordFormatError(f"{source}: {exc}") from None
         return cls(**kwargs)
@@ -109,9 +129,14 @@ class MachineContext:
             doc["speed_range_rpm"] = [self.speed_range_hz[0] * 60.0, self.speed_range_hz[1] * 60.0]
         if self.gap_uncertainty_m is not None:
             doc["gap_uncertainty_um"] = self.gap_uncertainty_m * 1e6
+        if self.points:
+            doc["points"] = [p.to_mapping() for p in self.points.points]
+        if self.clearances_m:
+            doc["bearing_clearances_um"] = {str(k): v * 1e6 for k, v in self.clearances_m.items()}
         return doc
 
 
 MACHINE_FIELDS = ("speed_range_rpm", "keyphasor_angle_deg", "rotation", "reference_gaps_um",
-                  "reference_gap_uncertainty_um", "gap_uncertainty_um", "coupling_stations")
+                  "reference_gap_uncertainty_um", "gap_uncertainty_um", "coupling_stations", "points",
+                  "bearing_clearances_um")
 """Fields of machine metadata (JSON or TOML), in the units their names carry."""

@@ -52,6 +52,10 @@ class ChannelBlocks:
     """The channel's message count in the file's statistics (0 if unknown): sizes ``samples`` at its
     first block."""
     hint_cap: int = 0
+    point_name: str | None = None
+    """The measurement point the topic carries (`diagnostics.points`), which names the channel."""
+    point_factor: float | None = None
+    """SI per unit of the samples, from the point (its unit or sensitivity); None: the channel's unit."""
     """Most samples that hint may reserve (from the file's size and the read's sample limit)."""
     log_timed: bool = False
     """Some block had no time field: its time is the message's ``log_time``, which may jitter."""
@@ -215,7 +219,8 @@ def assemble(channels: Mapping[int, ChannelBlocks | None], machines: Mapping[str
         notes: list[str] = []
         inferred = _infer_rate(infos)
         runs = {info.topic: _runs(info, max_gap_samples, inferred, notes) for info in infos}
-        units = {info.topic: _unit(info, notes) for info in infos}
+        units = {info.topic: (info.point_factor, "") if info.point_factor is not None else _unit(info, notes)
+                 for info in infos}
         rates = {run.rate_hz for r in runs.values() for run in r}
         if len(rates) > 1:
             raise RecordFormatError(f"machine {machine!r}: its channels have different sample rates {sorted(rates)}")
@@ -235,7 +240,8 @@ def assemble(channels: Mapping[int, ChannelBlocks | None], machines: Mapping[str
                     offset = int(round((start - run.start_ns) * rate / 1e9))
                     if 0 <= offset and offset + n <= run.samples.size:
                         part = run.samples[offset : offset + n]
-                        chans.append(Channel(name=info.topic.strip("/").split("/", 1)[-1].replace("/", "_"),
+                        chans.append(Channel(name=info.point_name or
+                                             info.topic.strip("/").split("/", 1)[-1].replace("/", "_"),
                                              kind=info.kind, samples=part if factor == 1.0 else part * factor,
                                              station=info.station, probe_angle_rad=info.probe_angle_rad))
                         break

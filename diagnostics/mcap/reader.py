@@ -33,6 +33,7 @@ from diagnostics.mcap.conventions import DERIVED_SCHEMA, MAX_CHUNK_BYTES, MAX_PR
 from diagnostics.mcap.jsonblocks import JsonDecoder, JsonLayout, json_layout
 from diagnostics.mcap.protobuf import ProtobufDecoder, SchemaError, protobuf_layout
 from diagnostics.mcap.ros2 import Ros2Decoder, ros2_layout
+from diagnostics.points import PointSet, unknown_warning
 from diagnostics.records import (
     CHANNEL_KINDS,
     DEFAULT_MAX_CHANNELS,
@@ -82,7 +83,9 @@ class _Reading:
     """The state of one read: schemas, channels and their blocks, metadata, warnings, the sample count."""
 
     def __init__(self, max_samples: int, max_channels: int, expected_blocks: Mapping[int, int],
-                 hint_cap: int) -> None:
+                 hint_cap: int, points: PointSet | None = None) -> None:
+        self.points = points or PointSet()
+        self.unknown_topics: list[str] = []
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, ChannelBlocks | None] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -114,6 +117,8 @@ class _Reading:
         meta = channel.metadata or {}
         if schema is not None and schema.name == DERIVED_SCHEMA:
             return None
+        if self.points:
+            return self.point_channel(channel, schema, meta)
         try:
             machine, station, kind = parse_topic(channel.topic)
         except ValueError:
@@ -141,6 +146,36 @@ class _Reading:
                              unit=meta.get("unit"), probe_angle_rad=math.radians(float(angle)) if angle else None,
                              rate_hz=float(rate) if rate else None,
                              decode=decoder_for(channel.topic, channel.message_encoding, schema))
+
+    def point_channel(self, channel: McapChannel, schema: Schema | None, meta: Mapping[str, str]
+                      ) -> ChannelBlocks | None:
+        """The channel as the machine's measurement point it carries (by topic), or None (listed as unknown)."""
+        point = self.points.for_topic(channel.topic)
+        if point is None:
+            self.unknown_topics.append(channel.topic)
+            return None
+        try:
+            machine, station, kind = parse_topic(channel.topic)
+            own: dict[str, Any] = {"kind": kind, "station": station}
+        except ValueError:
+            machine, own = "", {}
+        own.update({k: meta[k] for k in ("kind", "station", "unit", "probe_angle_deg") if meta.get(k)})
+        resolved, notes = self.points.resolve(channel.topic, own, point=point)
+        assert resolved is not None
+        self.warnings.extend(notes)
+        rate = meta.get("sample_rate_hz")
+        if rate:
+            _check_rate(float(rate), f"channel {channel.topic!r}: metadata sample_rate_hz")
+        machine = meta.get("machine", machine)
+        self.per_machine[machine] += 1
+        if self.per_machine[machine] > self.max_channels:
+            raise RecordFormatError(f"machine {machine!r} has more channels than the limit of {self.max_channels} "
+                                    "(max_channels): refused")
+        return ChannelBlocks(topic=channel.topic, machine=machine, station=point.station, kind=point.kind,
+                             unit=None, probe_angle_rad=point.probe_angle_rad,
+                             rate_hz=float(rate) if rate else None,
+                             decode=decoder_for(channel.topic, channel.message_encoding, schema),
+                             point_name=point.name, point_factor=point.factor)
 
     def take_message(self, item: Message) -> None:
         info = self.channels.get(item.channel_id)
@@ -209,8 +244,11 @@ def _open(src: str | Path | BinaryIO | bytes) -> BinaryIO:
 
 def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_CHUNK_BYTES,
               max_gap_samples: float = 0.5, data_section_crc: bool = False, max_samples: int = DEFAULT_MAX_SAMPLES,
-              max_channels: int = DEFAULT_MAX_CHANNELS) -> McapContents:
+              max_channels: int = DEFAULT_MAX_CHANNELS, points: PointSet | None = None) -> McapContents:
     """Read every record of an MCAP file (or stream, or bytes); see the module docstring for the rules.
+
+    ``points``: the machine's measurement points; topics are then mapped to them (`PointSet.for_topic`) and
+    topics that carry none are listed in a warning and not read.
 
     Every chunk's CRC is validated (as the mcap library's indexed reader does); ``data_section_crc``
     also validates the CRC of the whole data section, which costs a second pass over the bytes and is
@@ -220,7 +258,7 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
     stream = _open(src)
     truncated = started = False
     chunks = dropped = 0
-    reading = _Reading(max_samples, max_channels, *_message_counts(stream, max_chunk_bytes))
+    reading = _Reading(max_samples, max_channels, *_message_counts(stream, max_chunk_bytes), points=points)
     try:
         reader = StreamReader(stream, emit_chunks=True, validate_crcs=data_section_crc,
                               record_size_limit=max_chunk_bytes)
@@ -263,6 +301,8 @@ def read_mcap(src: str | Path | BinaryIO | bytes, *, max_chunk_bytes: int = MAX_
     finally:
         if isinstance(src, str | Path):
             stream.close()
+    if reading.unknown_topics:
+        reading.warnings.append(unknown_warning(reading.unknown_topics, "MCAP topic(s)"))
     try:
         records = assemble(reading.channels, reading.machines, reading.warnings, truncated, max_gap_samples)
     except RecordFormatError:
