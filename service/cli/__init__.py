@@ -105,7 +105,8 @@ def _parser() -> argparse.ArgumentParser:
                       help="no rig model: classify by the evidence rules alone (a stated, lower confidence)")
     diag.add_argument("--machine", type=Path, metavar="FILE",
                       help="machine metadata, JSON or TOML: speed_range_rpm, keyphasor_angle_deg, rotation, "
-                           "reference_gaps_um, reference_gap_uncertainty_um, gap_uncertainty_um, coupling_stations")
+                           "reference_gaps_um, reference_gap_uncertainty_um, gap_uncertainty_um, coupling_stations, "
+                           "bearing_clearances_um, points (the record may then name only its points)")
     diag.add_argument("--speed-range-rpm", metavar="LOW:HIGH", help="the machine's speed range (bounds the search)")
     diag.add_argument("--keyphasor-angle-deg", type=float, help="angle of the keyphasor probe from vertical")
     diag.add_argument("--rotation", choices=("x_to_y", "y_to_x"), help="sense of rotation (default x_to_y)")

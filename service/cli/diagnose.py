@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from simulator.errors import ModelError
     from simulator.examples import load_rig
 
-    records = read_all_records(args.record)
+    records = read_all_records(args.record, points=machine_context(args, ()).points)
     if args.library is not None and args.exact:
         raise ModelError("--exact and --library exclude each other: --exact uses the --rig and the simulator")
     if args.model_free and (args.library is not None or args.exact):
@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def machine_context(args: argparse.Namespace, coupling_stations: tuple[int, ...]) -> Any:
-    """The machine metadata of the command line: a --machine file, then the single flags over it."""
+    """The machine metadata of the command line: a --machine file (with its measurement points, which the
+    record's signals may name), then the single flags over it."""
     from dataclasses import replace
 
     from diagnostics.errors import RecordFormatError
@@ -88,7 +89,7 @@ def machine_context(args: argparse.Namespace, coupling_stations: tuple[int, ...]
     if args.rotation:
         changes["rotation"] = args.rotation
     if args.reference is not None:
-        changes["reference_gaps_m"] = _reference_gaps(args.reference)
+        changes["reference_gaps_m"] = _reference_gaps(args.reference, machine.points)
     return replace(machine, **changes) if changes else machine
 
 
@@ -107,11 +108,11 @@ def _read_table(path: Path) -> Any:
         raise RecordFormatError(f"machine metadata {str(path)!r} is neither JSON nor TOML: {exc}") from None
 
 
-def _reference_gaps(path: Path) -> dict[str, float]:
+def _reference_gaps(path: Path, points: Any) -> dict[str, float]:
     """Each lateral channel's mean over a slow-roll (or cold) record: the probe's reference gap (m)."""
     from diagnostics.io import read
 
-    record = read(path)
+    record = read(path, points=points)
     return {c.name: float(c.samples.mean()) for c in record.channels if c.kind.startswith("lateral")}
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from service.cli import main
@@ -230,3 +231,43 @@ def test_serve_on_a_data_directory_in_use_exits_3_with_one_line(tmp_path):
         os.close(fd)
     assert result.returncode == 3 and len(result.stderr.splitlines()) == 1
     assert f"(pid {os.getpid()})" in json.loads(result.stderr)["msg"]
+
+
+def test_diagnose_a_plain_csv_by_the_machine_files_points(tmp_path, capsys):
+    """A DAQ export naming its columns by tag, read through the points of a --machine TOML file."""
+    fs, speed = 2000.0, 50.0
+    t = np.arange(4000) / fs
+    x, y = 20e-6 * np.cos(2 * np.pi * speed * t), 20e-6 * np.sin(2 * np.pi * speed * t)
+    kp = (np.mod(speed * t, 1.0) < 0.05).astype(float) * 5.0
+    rows = np.column_stack([t, x * 7.87e3 - 9.0, y * 1e6, kp, np.ones_like(t)])
+    rec = tmp_path / "export.csv"
+    np.savetxt(rec, rows, delimiter=",", header="time_s,K101-DE-X,K101-DE-Y,KP,spare", comments="")
+    machine = tmp_path / "k101.toml"
+    machine.write_text("""speed_range_rpm = [2400, 3600]
+[[points]]
+name = "de_x"
+tags = ["K101-DE-X"]
+kind = "lateral_x"
+station = 4
+sensitivity_v_per_mm = 7.87
+reference_gap_v = -9.0
+[[points]]
+name = "de_y"
+tags = ["K101-DE-Y"]
+kind = "lateral_y"
+station = 4
+unit = "um"
+[[points]]
+name = "kp"
+tags = ["KP"]
+kind = "keyphasor"
+unit = "V"
+""")
+    assert main(["diagnose", str(rec), "--model-free", "--machine", str(machine), "--format", "json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc["harmonics"]) == {"de_x", "de_y"}
+    assert doc["harmonics"]["de_x"]["amplitude"][1] == pytest.approx(20e-6, rel=1e-3)
+    assert any("'spare'" in w and "not used" in w for w in doc["warnings"])
+    machine.write_text('[[points]]\nname = "de_x"\nkind = "lateral_x"\nunit = "V"\n')
+    assert main(["diagnose", str(rec), "--model-free", "--machine", str(machine)]) == 2
+    assert "needs a sensitivity" in capsys.readouterr().err
