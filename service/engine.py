@@ -22,15 +22,19 @@ import threading
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from diagnostics.bases import LibraryBases
 from diagnostics.errors import DiagnosticsError, RecordFormatError
 from diagnostics.io import read_all
 from diagnostics.library import SignatureLibrary, read_metadata
+from diagnostics.machine import MachineContext
 from diagnostics.pipeline import diagnose
+from diagnostics.points import PointSet
 from diagnostics.records import Record
 from service.blobs import BlobStore
 from service.exceptions import Conflict, JobFailed, LibraryNotReady, RetryJob, UnknownMachine
@@ -46,9 +50,12 @@ from simulator.workers import exit_with_parent
 __all__ = ["BatchTask", "Engine", "LibraryNotReady", "RecordOutcome", "RetryJob", "UnknownMachine",
            "machine_problem"]
 
-BatchTask = tuple[str, str, dict[str, Any]] | str | None
-"""Per machine, for a batch worker: (library path, rig TOML, library info), None while the library is being
-built, or why the machine's records cannot be diagnosed."""
+BatchTask = tuple[str, str, dict[str, Any], dict[str, Any]] | str | None
+"""Per machine, for a batch worker: (library path, rig TOML, library info, machine metadata), None while the
+library is being built, or why the machine's records cannot be diagnosed."""
+PLOTS_KEY = "_plots"
+"""Key under which a worker hands back a diagnosis' plot data beside its document; the engine takes it out and
+stores it apart (`Repository.put_plots`), so the document stays as it was."""
 
 log = logging.getLogger("couplingdx.service")
 
@@ -216,8 +223,13 @@ class Engine:
             raise UnknownMachine(f"machine {machine_id!r} is not registered")
         return RigConfig.from_toml_text(row["rig_toml"], source=f"rig of machine {machine_id!r}")
 
-    def diagnosis_task(self, machine_id: str) -> tuple[str, str, dict[str, Any]]:
-        """What a worker needs to diagnose for ``machine_id``: library path, rig TOML, library info.
+    def machine_metadata(self, machine_id: str) -> dict[str, Any]:
+        """The machine's stored metadata (`MachineContext.to_mapping` form; empty if none)."""
+        row = self.repo.machine(machine_id)
+        return json.loads((row or {}).get("metadata") or "null") or {}
+
+    def diagnosis_task(self, machine_id: str) -> tuple[str, str, dict[str, Any], dict[str, Any]]:
+        """What a worker needs to diagnose for ``machine_id``: library path, rig TOML, library info, metadata.
 
         Raises `LibraryNotReady` while the library is not usable, queueing a build if none is under way, and
         `Conflict` if its build failed (until the rig changes or the build is retried).
@@ -238,7 +250,8 @@ class Engine:
             job = self.repo.job(lib["job_id"]) if lib["job_id"] else None
             raise LibraryNotReady(machine_id, lib["job_id"], lib["status"], rig_hash=rig_hash,
                                   progress=job["progress"] if job else None)
-        return str(lib["path"]), rig.to_toml_text(), self._library_info(rig_hash, lib["path"])
+        return (str(lib["path"]), rig.to_toml_text(), self._library_info(rig_hash, lib["path"]),
+                self.machine_metadata(machine_id))
 
     def library_unreadable(self, machine_id: str, path: str) -> LibraryNotReady:
         """A worker could not read a library that verified: forget the verdict, rebuild, and say so."""
@@ -280,7 +293,8 @@ class Engine:
                 continue
             try:
                 tasks[row["id"]] = (str(lib["path"]), row["rig_toml"],
-                                    self._library_info(row["rig_hash"], lib["path"]))
+                                    self._library_info(row["rig_hash"], lib["path"]),
+                                    json.loads(row.get("metadata") or "null") or {})
             except DiagnosticsError:
                 tasks[row["id"]] = None
         return tasks
@@ -348,8 +362,11 @@ class Engine:
             raise RecordFormatError(error)
         if warning:
             doc = {**doc, "machine_id": machine_id, "warnings": [*doc.get("warnings", []), warning]}
+        doc, plots = split_plots(doc)
         self.count([doc])
         diagnosis_id, _ = self.repo.add_diagnosis(machine_id=machine_id, doc=doc)
+        if plots is not None:
+            self.repo.put_plots(diagnosis_id, history=plots["history"], plots=plots["plots"])
         return diagnosis_id, self.repo.diagnosis(diagnosis_id) or {}
 
     def run_batch_file(self, job: dict[str, Any]) -> dict[str, Any]:
@@ -391,10 +408,13 @@ class Engine:
                 failures.append((outcome.error or f"record {outcome.index}: not diagnosed")
                                 .replace("{job_id}", job["id"]))
                 continue
-            self.count([outcome.doc])
-            diagnosis_id, _ = self.repo.add_diagnosis(machine_id=outcome.machine_id, doc=outcome.doc,
-                                                      batch_id=batch_id, source_sha256=sha,
-                                                      record_index=outcome.index)
+            doc, plots = split_plots(outcome.doc)
+            self.count([doc])
+            diagnosis_id, new = self.repo.add_diagnosis(machine_id=outcome.machine_id, doc=doc,
+                                                        batch_id=batch_id, source_sha256=sha,
+                                                        record_index=outcome.index)
+            if plots is not None and new:
+                self.repo.put_plots(diagnosis_id, history=plots["history"], plots=plots["plots"])
             ids.append(diagnosis_id)
         status = "done" if not failures else ("failed" if not ids else "partial")
         warnings = list(dict.fromkeys(w for outcome in outcomes for w in outcome.warnings))
@@ -443,8 +463,12 @@ class Engine:
                 machine = await run_in_threadpool(self.repo.machine, row["machine_id"])
                 trend = await run_in_threadpool(self.repo.diagnoses, row["machine_id"], since=None,
                                                 until=row["created"], limit=500, newest=True)
+                plots = await run_in_threadpool(self.repo.plots, diagnosis_id)
+                history = await run_in_threadpool(self.repo.plot_history, row["machine_id"], since=None,
+                                                  until=row["created"], limit=500)
                 page = await self.run_in_pool(render_report, row,
-                                              machine or {"id": row["machine_id"], "name": "(deleted)"}, trend[::-1])
+                                              machine or {"id": row["machine_id"], "name": "(deleted)"}, trend[::-1],
+                                              plots, history)
                 await run_in_threadpool(self.repo.put_report, diagnosis_id, page, version=REPORT_VERSION)
                 return page
         finally:
@@ -494,17 +518,49 @@ def _worker_bases(library_path: str) -> LibraryBases:
     return bases
 
 
-def diagnose_record_in_worker(library_path: str, rig_toml: str, info: dict[str, Any], record: Record
-                              ) -> dict[str, Any]:
-    """Diagnose one record in a worker process (the library's bases are cached per process).
+def split_plots(doc: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """(the diagnosis document, its plot data or None) of what a worker returned (`PLOTS_KEY`)."""
+    if PLOTS_KEY not in doc:
+        return doc, None
+    doc = dict(doc)
+    return doc, doc.pop(PLOTS_KEY)
+
+
+def machine_context(metadata: dict[str, Any] | None, coupling_stations: tuple[int, ...]) -> MachineContext:
+    """The machine's metadata as the diagnosis reads it; the rig's coupling stations unless it names its own."""
+    machine = MachineContext.from_mapping(metadata, source="machine metadata") if metadata else MachineContext()
+    if not machine.coupling_stations:
+        machine = replace(machine, coupling_stations=coupling_stations)
+    return machine
+
+
+def _with_plots(doc: dict[str, Any], record: Record, diagnosis: Any, machine: MachineContext) -> dict[str, Any]:
+    """The document with the record's plot data under `PLOTS_KEY`; a record whose plots cannot be drawn (no
+    probe pair resolves, a degenerate angle) keeps its diagnosis, and the log says why."""
+    from diagnostics.plots import history_point, plot_data
+
+    try:
+        plots = plot_data(record, diagnosis.speed, machine)
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+        log.warning("the plot data of a record could not be computed", exc_info=True)
+        plots = {}
+    return {**doc, PLOTS_KEY: {"plots": plots, "history": history_point(doc)}}
+
+
+def diagnose_record_in_worker(library_path: str, rig_toml: str, info: dict[str, Any], record: Record,
+                              metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Diagnose one record in a worker process (the library's bases are cached per process), with the
+    machine's ``metadata`` (speed range, keyphasor angle, rotation, reference gaps, points); the document
+    carries the record's plot data under `PLOTS_KEY`.
 
     A record the diagnostics fail on with an arithmetic or value error (an absurd sample rate, say) is bad
     input, answered 422 with the error, never a 500; the traceback goes to the log for the diagnostics.
     """
     rig = RigConfig.from_toml_text(rig_toml)
-    stations = tuple(s for c in rig.couplings for s in c.stations)
+    machine = machine_context(metadata, tuple(s for c in rig.couplings for s in c.stations))
     try:
-        return diagnose(record, _worker_bases(library_path), coupling_stations=stations, library=info).to_dict()
+        diagnosis = diagnose(record, _worker_bases(library_path), machine=machine, library=info)
+        return _with_plots(diagnosis.to_dict(), record, diagnosis, machine)
     except DiagnosticsError:
         raise
     except (ArithmeticError, ValueError, IndexError) as exc:
@@ -520,8 +576,10 @@ def diagnose_file_in_worker(path: str, parsed_path: str, machine_id: str | None,
     that cannot be diagnosed is an outcome. While a library is pending the parsed records are kept."""
     records = load_records(Path(parsed_path))
     fresh = records is None
-    if records is None:
-        records = read_all(path, max_samples=max_samples, max_channels=max_channels)
+    if records is None:  # a batch for one machine reads its files through that machine's points
+        task = tasks.get(machine_id) if machine_id else None
+        points = machine_context(task[3], ()).points if isinstance(task, tuple) else PointSet()
+        records = read_all(path, max_samples=max_samples, max_channels=max_channels, points=points)
     machines = [machine_id or record.machine_id for record in records]
     pending = next((m for m in machines if m in tasks and tasks[m] is None), None)
     if pending is not None:  # diagnose nothing until every library the file needs is built
@@ -539,7 +597,7 @@ def diagnose_file_in_worker(path: str, parsed_path: str, machine_id: str | None,
             continue
         try:
             check_limits(record, max_samples, max_channels)
-            doc = diagnose_record_in_worker(*task, record)  # type: ignore[misc]
+            doc = diagnose_record_in_worker(*task[:3], record, task[3])  # type: ignore[index]
             if warning:
                 doc = {**doc, "machine_id": machine, "warnings": [*doc["warnings"], warning]}
             outcomes.append(RecordOutcome(index, machine, doc=doc, warnings=record.warnings))
@@ -558,12 +616,14 @@ def check_limits(record: Record, max_samples: int, max_channels: int) -> None:
 
 
 def diagnose_in_worker(library_path: str, rig_toml: str, info: dict[str, Any], data: bytes,
-                       max_samples: int, max_channels: int) -> list[dict[str, Any]]:
-    """Diagnose every record of ``data`` in a worker process."""
+                       max_samples: int, max_channels: int, metadata: dict[str, Any] | None = None
+                       ) -> list[dict[str, Any]]:
+    """Diagnose every record of ``data`` in a worker process, read through the machine's measurement points."""
+    points = machine_context(metadata, ()).points
     docs = []
-    for record in read_all(data, max_samples=max_samples, max_channels=max_channels):
+    for record in read_all(data, max_samples=max_samples, max_channels=max_channels, points=points):
         check_limits(record, max_samples, max_channels)
-        docs.append(diagnose_record_in_worker(library_path, rig_toml, info, record))
+        docs.append(diagnose_record_in_worker(library_path, rig_toml, info, record, metadata))
     return docs
 
 

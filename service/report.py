@@ -1,5 +1,10 @@
 """The HTML report of one diagnosis: plots rendered server-side as inline SVG, so the page works offline.
 
+First what a vibration engineer opens: the orbit of each XY probe pair, the shaft centreline, the waveform
+(from the plot data kept with the diagnosis), the machine's Bode and polar plots of 1X/2X and the trend of
+offset and angle with their 95 % intervals and of the vibration against the ISO zones (from the history
+points of its diagnoses up to this one; `service.plots`, drawn by `service.svg`); then the verdict's detail.
+
 Drawn with matplotlib's object-oriented API (`matplotlib.figure.Figure`, never pyplot, whose global
 state is not thread-safe) in a diagnosis worker process, once per diagnosis: the service stores the
 page (`REPORT_VERSION` names this layout; a stored page of another version is drawn again). The trend
@@ -17,7 +22,7 @@ from typing import Any
 
 __all__ = ["REPORT_VERSION", "render_report"]
 
-REPORT_VERSION = 2
+REPORT_VERSION = 3
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
@@ -98,9 +103,27 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def render_report(diagnosis: dict[str, Any], machine: dict[str, Any], trend: list[dict[str, Any]]) -> str:
-    """The report page of a stored diagnosis (its row, with ``doc``)."""
+def _engineer_plots(plots: dict[str, Any] | None, history: list[dict[str, Any]]) -> dict[str, str]:
+    from service.plots import diagnosis_plot, machine_plot, svg_of
+
+    out = {}
+    for kind in ("orbit", "centreline", "waveform"):
+        charts = svg_of(diagnosis_plot(plots, kind)) if plots else []
+        out[kind] = "".join(charts) or "<p>no plot data kept with this diagnosis (or no probe pair)</p>"
+    for kind in ("trend", "bode", "polar"):
+        charts = svg_of(machine_plot(history, kind)) if history else []
+        out[kind] = "".join(charts) or "<p>no history points</p>"
+    return out
+
+
+def render_report(diagnosis: dict[str, Any], machine: dict[str, Any], trend: list[dict[str, Any]],
+                  plots: dict[str, Any] | None = None, history: list[dict[str, Any]] | None = None) -> str:
+    """The report page of a stored diagnosis (its row, with ``doc``): ``plots`` its plot data, ``history`` the
+    history points of its machine's diagnoses up to it (oldest first); ``trend`` the summaries, drawn when
+    there is no history (diagnoses from before plot data was kept)."""
     doc = diagnosis["doc"]
+    engineer = _engineer_plots(plots, history or [])
+    trend_html = engineer["trend"] if history else _trend_svg(trend, diagnosis["id"])
     e = _escape
     verdict = doc["condition"].replace("_", " ")
     probs = _table([[e(k), f"{v:.3f}"] for k, v in sorted(doc["probabilities"].items(), key=lambda i: -i[1])],
@@ -138,11 +161,18 @@ th {{ background: #f3f3f3; }} td:first-child, th:first-child {{ text-align: left
 .verdict {{ font-size: 1.3em; font-weight: bold; }}
 .zone {{ padding: 0 0.5em; border-radius: 3px; }} .zone-A {{ background: #b7e4b7; }} .zone-B {{ background: #e8f0a0; }}
 .zone-C {{ background: #f6c88a; }} .zone-D {{ background: #f19a9a; }}
+.plots {{ display: flex; flex-wrap: wrap; gap: 0.6em; }}
 </style></head><body>
 <h1>Gear-coupling diagnosis: machine {e(machine['id'])} ({e(machine['name'])})</h1>
 <p class="verdict" id="verdict">{e(verdict)} &mdash; confidence {doc['confidence']:.2f}</p>
 <p>diagnosis {e(diagnosis['id'])}, {created}; speed {speed['value'] * 60:.1f} rpm ({e(speed['source'])});
 library {e(str(doc['library'].get('rig', '')))} ({e(str(doc['library'].get('rig_hash', '')))})</p>
+<h2>Orbits (unfiltered, 1X and 2X filtered)</h2><div class="plots">{engineer['orbit']}</div>
+<h2>Shaft centreline</h2><div class="plots">{engineer['centreline']}</div>
+<h2>Trend</h2><div class="plots">{trend_html}</div>
+<h2>Bode (1X, 2X) over the machine's history</h2><div class="plots">{engineer['bode']}</div>
+<h2>Polar (1X, 2X) over the machine's history</h2><div class="plots">{engineer['polar']}</div>
+<h2>Waveforms with the keyphasor</h2><div class="plots">{engineer['waveform']}</div>
 <h2>Probabilities</h2>{probs}
 <h2>Misalignment size</h2>{sizes}
 <h2>Warnings</h2><ul>{warnings}</ul>
@@ -152,5 +182,4 @@ library {e(str(doc['library'].get('rig', '')))} ({e(str(doc['library'].get('rig_
 <h2>Severity (ISO 7919-3 / 20816, peak-to-peak)</h2>
 <p>worst: zone {e(str(sev['zone']))} at {e(str(sev['channel']))}; boundaries A/B {bounds['A/B'] * 1e6:.0f} um,
 B/C {bounds['B/C'] * 1e6:.0f} um, C/D {bounds['C/D'] * 1e6:.0f} um</p>{zones}
-<h2>Trend</h2>{_trend_svg(trend, diagnosis['id'])}
 </body></html>"""

@@ -58,6 +58,12 @@ _NAME = Field(None, max_length=200, description="a readable name (default: the i
 _RIG = Field(None, description="a bundled rig by name: `paper`", examples=["paper"])
 _RIG_TOML = Field(None, max_length=1_000_000, description="a rig file's TOML text (see the README's rig files)")
 _RIG_CONFIG = Field(None, description="a rig as JSON, the same fields as the TOML")
+_METADATA = Field(None, description="machine metadata: speed_range_rpm, keyphasor_angle_deg, rotation, "
+                  "reference_gaps_um, bearing_clearances_um, points (its measurement points: name, tags, kind, "
+                  "station, probe_angle_deg, unit or sensitivity_v_per_mm, reference_gap_v/um, topics); in a TOML "
+                  "body, the table [machine]", examples=[{"rotation": "x_to_y", "points": [
+                      {"name": "de_x", "tags": ["K101-DE-X"], "kind": "lateral_x", "station": 4,
+                       "probe_angle_deg": 45, "sensitivity_v_per_mm": 7.87, "reference_gap_v": -9.8}]}])
 
 
 class MachineCreate(BaseModel):
@@ -70,6 +76,7 @@ class MachineCreate(BaseModel):
     rig: str | None = _RIG
     rig_toml: str | None = _RIG_TOML
     rig_config: dict[str, Any] | None = _RIG_CONFIG
+    metadata: dict[str, Any] | None = _METADATA
 
 
 class MachineUpdate(BaseModel):
@@ -81,6 +88,7 @@ class MachineUpdate(BaseModel):
     rig: str | None = _RIG
     rig_toml: str | None = _RIG_TOML
     rig_config: dict[str, Any] | None = _RIG_CONFIG
+    metadata: dict[str, Any] | None = _METADATA
 
 
 class MachinePatch(BaseModel):
@@ -91,6 +99,7 @@ class MachinePatch(BaseModel):
     rig: str | None = _RIG
     rig_toml: str | None = _RIG_TOML
     rig_config: dict[str, Any] | None = _RIG_CONFIG
+    metadata: dict[str, Any] | None = _METADATA
 
 
 TOML_QUERY = "only with a TOML body (`application/toml`): "
@@ -114,6 +123,8 @@ class MachinePublic(BaseModel):
     created: float
     updated: float
     library: LibraryPublic | None = None
+    metadata: dict[str, Any] = Field(default_factory=dict, description="the machine's metadata and measurement "
+                                     "points, in the units their names carry (empty: none registered)")
 
 
 class DiagnosisSummary(BaseModel):

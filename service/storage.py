@@ -77,6 +77,15 @@ MIGRATIONS: tuple[str, ...] = (
         created REAL NOT NULL);
     ALTER TABLE api_keys ADD COLUMN revoked REAL;
     """,
+    # 2: a machine's metadata (speed range, keyphasor, rotation, measurement points, clearances) as JSON; the
+    # plot data of each diagnosis (orbit, centreline, waveform) and its point of the machine-history plots
+    # (trend, Bode, polar), so those plots need neither the record nor a re-analysis.
+    """
+    ALTER TABLE machines ADD COLUMN metadata TEXT;
+    CREATE TABLE diagnosis_plots (diagnosis_id TEXT PRIMARY KEY, machine_id TEXT NOT NULL, created REAL NOT NULL,
+        history TEXT NOT NULL, plots TEXT NOT NULL);
+    CREATE INDEX diagnosis_plots_machine ON diagnosis_plots (machine_id, created);
+    """,
 )
 
 SUMMARY_COLUMNS = ("id, machine_id, batch_id, created, condition, confidence, offset_m, angle_rad, offset_low_m, "
@@ -171,8 +180,8 @@ class SqliteRepository:
         now = time.time()
         try:
             with self._tx() as db:
-                db.execute("INSERT INTO machines VALUES (?,?,?,?,?,?)",
-                           (machine_id, name, rig_toml, rig_hash, now, now))
+                db.execute("INSERT INTO machines (id, name, rig_toml, rig_hash, created, updated) VALUES "
+                           "(?,?,?,?,?,?)", (machine_id, name, rig_toml, rig_hash, now, now))
         except sqlite3.IntegrityError:
             raise Conflict(f"machine {machine_id!r} exists already: PUT or PATCH /v1/machines/{machine_id} "
                            "changes it") from None
@@ -183,8 +192,8 @@ class SqliteRepository:
         with self._tx() as db:
             old = db.execute("SELECT rig_hash FROM machines WHERE id=?", (machine_id,)).fetchone()
             if old is None:
-                db.execute("INSERT INTO machines VALUES (?,?,?,?,?,?)",
-                           (machine_id, name, rig_toml, rig_hash, now, now))
+                db.execute("INSERT INTO machines (id, name, rig_toml, rig_hash, created, updated) VALUES "
+                           "(?,?,?,?,?,?)", (machine_id, name, rig_toml, rig_hash, now, now))
             else:
                 db.execute("UPDATE machines SET name=?, rig_toml=?, rig_hash=?, updated=? WHERE id=?",
                            (name, rig_toml, rig_hash, now, machine_id))
@@ -193,6 +202,12 @@ class SqliteRepository:
     def rename_machine(self, machine_id: str, name: str) -> dict[str, Any] | None:
         with self._tx() as db:
             db.execute("UPDATE machines SET name=?, updated=? WHERE id=?", (name, time.time(), machine_id))
+        return self.machine(machine_id)
+
+    def set_machine_metadata(self, machine_id: str, metadata: dict[str, Any] | None) -> dict[str, Any] | None:
+        with self._tx() as db:
+            db.execute("UPDATE machines SET metadata=?, updated=? WHERE id=?",
+                       (None if metadata is None else json.dumps(metadata), time.time(), machine_id))
         return self.machine(machine_id)
 
     def machine(self, machine_id: str) -> dict[str, Any] | None:
@@ -430,6 +445,28 @@ class SqliteRepository:
             "(SELECT id FROM diagnoses WHERE machine_id = m.id ORDER BY created DESC LIMIT 1) "
             "ORDER BY m.id LIMIT ?", (limit,))
         return [dict(r) for r in rows]
+
+    def put_plots(self, diagnosis_id: str, *, history: dict[str, Any], plots: dict[str, Any]) -> None:
+        with self._tx() as db:
+            row = db.execute("SELECT machine_id, created FROM diagnoses WHERE id=?", (diagnosis_id,)).fetchone()
+            if row is None:
+                return
+            db.execute("INSERT OR REPLACE INTO diagnosis_plots VALUES (?,?,?,?,?)",
+                       (diagnosis_id, row["machine_id"], row["created"], json.dumps(history), json.dumps(plots)))
+
+    def plots(self, diagnosis_id: str) -> dict[str, Any] | None:
+        row = self._conn().execute("SELECT plots FROM diagnosis_plots WHERE diagnosis_id=?",
+                                   (diagnosis_id,)).fetchone()
+        return json.loads(row[0]) if row else None
+
+    def plot_history(self, machine_id: str, *, since: float | None, until: float | None, limit: int
+                     ) -> list[dict[str, Any]]:
+        rows = self._conn().execute(
+            "SELECT diagnosis_id, created, history FROM diagnosis_plots WHERE machine_id=? AND created>=? AND "
+            "created<=? ORDER BY created DESC LIMIT ?",
+            (machine_id, since if since is not None else 0.0, until if until is not None else 1e300, limit))
+        out = [{"id": r[0], "created": r[1], **json.loads(r[2])} for r in rows]
+        return out[::-1]
 
     def report(self, diagnosis_id: str, *, version: int) -> str | None:
         row = self._conn().execute("SELECT html FROM reports WHERE diagnosis_id=? AND version=?",

@@ -1,5 +1,6 @@
-"""Machines: register (JSON or TOML), list, get, replace (PUT), change (PATCH), delete; their library; their
-diagnoses (post a record; the trend).
+"""Machines: register (JSON or TOML), list, get, replace (PUT), change (PATCH), delete; their metadata and
+measurement points; their library; their diagnoses (post a record; the trend); their history plots
+(trend, Bode, polar).
 
 Bodies are read on the event loop (they arrive from the network); everything else (SQLite, the blob
 store, parsing a rig) runs in the thread pool, and diagnoses in the worker processes, so one slow
@@ -8,6 +9,7 @@ request never holds up another.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from typing import Annotated, Any, Literal
 
@@ -17,9 +19,12 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ValidationError
 
 from diagnostics.errors import LibraryFormatError, RecordFormatError
+from diagnostics.machine import MachineContext
 from service.deps import EngineDep, require_api_key
-from service.engine import Engine, diagnose_in_worker
+from service.engine import Engine, diagnose_in_worker, split_plots
 from service.exceptions import BodyTooLarge, Conflict, LibraryNotReady, NotFound
+from service.plots import machine_plot
+from service.routes.diagnoses import PlotFormat, plot_response
 from service.schemas import (
     ERRORS,
     MACHINE_ID_PATTERN,
@@ -69,7 +74,15 @@ def _public(engine: Engine, row: dict) -> MachinePublic:
     except tomllib.TOMLDecodeError:
         rig_name = ""
     return MachinePublic(id=row["id"], name=row["name"], rig_name=rig_name, rig_hash=row["rig_hash"],
-                         rig_toml=row["rig_toml"], created=row["created"], updated=row["updated"], library=library)
+                         rig_toml=row["rig_toml"], created=row["created"], updated=row["updated"], library=library,
+                         metadata=json.loads(row.get("metadata") or "null") or {})
+
+
+def _metadata(doc: Any) -> dict[str, Any] | None:
+    """Machine metadata validated as the diagnosis reads it (422 with the field's reason), in its stored form."""
+    if doc is None:
+        return None
+    return MachineContext.from_mapping(doc, source="machine metadata").to_mapping()
 
 
 def _rig(body: BaseModel, *, required: bool = True) -> RigConfig | None:
@@ -103,7 +116,15 @@ def _parse(model: type[BaseModel], raw: bytes, content_type: str, query: dict[st
     given = {k: v for k, v in query.items() if v is not None}
     try:
         if toml:
-            return model.model_validate({**given, "rig_toml": raw.decode("utf-8", errors="replace")})
+            text = raw.decode("utf-8", errors="replace")
+            try:
+                doc = tomllib.loads(text)
+            except tomllib.TOMLDecodeError:
+                doc = {}  # the rig's parser says what is wrong, with the line
+            if isinstance(doc.get("machine"), dict):  # the machine's metadata beside its rig
+                metadata = doc.pop("machine")
+                return model.model_validate({**given, "rig_config": doc, "metadata": metadata})
+            return model.model_validate({**given, "rig_toml": text})
         if given:
             raise ModelError(f"query parameters {sorted(given)} apply to TOML bodies only (Content-Type: "
                              "application/toml); a JSON body carries them itself")
@@ -133,7 +154,11 @@ async def create_machine(request: Request, engine: EngineDep, id: IdQuery = None
             raise Conflict(f"machine {body.id!r} exists already: PUT or PATCH /v1/machines/{body.id} changes it")
         rig = _rig(body)
         assert rig is not None
-        return _public(engine, engine.create_machine(body.id, body.name or body.id, rig))
+        metadata = _metadata(body.metadata)
+        row = engine.create_machine(body.id, body.name or body.id, rig)
+        if metadata is not None:
+            row = engine.repo.set_machine_metadata(body.id, metadata) or row
+        return _public(engine, row)
 
     return await run_in_threadpool(create)
 
@@ -160,7 +185,9 @@ async def update_machine(machine_id: MachineIdPath, request: Request, engine: En
             raise NotFound(f"machine {machine_id!r} is not registered")
         rig = _rig(body)
         assert rig is not None
-        return _public(engine, engine.register_machine(machine_id, body.name or machine_id, rig))
+        metadata = _metadata(body.metadata)
+        engine.register_machine(machine_id, body.name or machine_id, rig)
+        return _public(engine, engine.repo.set_machine_metadata(machine_id, metadata) or {})
 
     return await run_in_threadpool(update)
 
@@ -177,12 +204,15 @@ async def patch_machine(machine_id: MachineIdPath, request: Request, engine: Eng
         if row is None:
             raise NotFound(f"machine {machine_id!r} is not registered")
         rig = _rig(body, required=False)
-        if rig is None and body.name is None:
-            raise ModelError("nothing to change: give name, or one of rig, rig_toml, rig_config")
+        metadata = _metadata(body.metadata)
+        if rig is None and body.name is None and metadata is None:
+            raise ModelError("nothing to change: give name, metadata, or one of rig, rig_toml, rig_config")
         if rig is not None:
             row = engine.register_machine(machine_id, body.name or row["name"], rig)
-        else:
-            row = engine.repo.rename_machine(machine_id, body.name or row["name"]) or row
+        elif body.name is not None:
+            row = engine.repo.rename_machine(machine_id, body.name) or row
+        if metadata is not None:
+            row = engine.repo.set_machine_metadata(machine_id, metadata) or row
         return _public(engine, row)
 
     return await run_in_threadpool(patch)
@@ -207,6 +237,51 @@ def get_library(machine_id: MachineIdPath, engine: EngineDep) -> LibraryPublic:
     return public.library
 
 
+@router.get("/{machine_id}/metadata")
+def get_metadata(machine_id: MachineIdPath, engine: EngineDep) -> dict[str, Any]:
+    """The machine's metadata and measurement points (empty if none are registered)."""
+    return get_machine(machine_id, engine).metadata
+
+
+@router.put("/{machine_id}/metadata", openapi_extra={"requestBody": {"required": True, "content": {
+    "application/json": {"schema": {"type": "object"}},
+    "application/toml": {"schema": {"type": "string", "description": "the metadata as TOML ([[points]], ...)"}}}}})
+async def put_metadata(machine_id: MachineIdPath, request: Request, engine: EngineDep) -> dict[str, Any]:
+    """Replace the machine's metadata and measurement points (JSON or TOML); 422 with the field's reason."""
+    raw = await _read(request)
+
+    def put() -> dict[str, Any]:
+        toml = request.headers.get("content-type", "").split(";")[0].strip().lower() in TOML_TYPES
+        try:
+            doc = tomllib.loads(raw.decode("utf-8", errors="replace")) if toml else json.loads(raw or b"null")
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise ModelError(f"the metadata is not valid {'TOML' if toml else 'JSON'}: {exc}") from None
+        if engine.repo.machine(machine_id) is None:
+            raise NotFound(f"machine {machine_id!r} is not registered")
+        metadata = _metadata(doc if doc is not None else {})
+        return _public(engine, engine.repo.set_machine_metadata(machine_id, metadata) or {}).metadata
+
+    return await run_in_threadpool(put)
+
+
+@router.get("/{machine_id}/plots/{plot}",
+            responses={200: {"content": {"application/json": {}, "image/svg+xml": {}},
+                             "description": "the plot's data, or its SVG"}})
+def get_machine_plot(machine_id: MachineIdPath, plot: Literal["trend", "bode", "polar"], engine: EngineDep,
+                     since: Annotated[float | None, Query(description="from this time on, unix s")] = None,
+                     until: Annotated[float | None, Query(description="up to this time, unix s")] = None,
+                     limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+                     format: PlotFormat = "json") -> Any:  # noqa: A002 - the query's name
+    """The machine's history in a time range (the newest ``limit`` diagnoses): trend of offset and angle with
+    their 95 % intervals and of the vibration against the ISO zone boundaries; Bode (1X/2X amplitude and
+    phase against speed) and polar (1X/2X vectors) per lateral probe. From the points kept with each
+    diagnosis: no record is analysed again."""
+    if engine.repo.machine(machine_id) is None:
+        raise NotFound(f"machine {machine_id!r} is not registered")
+    history = engine.repo.plot_history(machine_id, since=since, until=until, limit=limit)
+    return plot_response(machine_plot(history, plot), format, f"{plot} of machine {machine_id}")
+
+
 @router.post("/{machine_id}/diagnoses", response_model=DiagnosisPublic,
              responses={202: {"model": DiagnosisAccepted, "description": "a body over the sync limit: a job"}},
              openapi_extra={"requestBody": RECORD_BODIES})
@@ -215,7 +290,7 @@ async def diagnose_record(machine_id: MachineIdPath, request: Request, engine: E
     """Diagnose a record (JSON, CSV, NPZ or MCAP body; the format is sniffed); a body larger than the sync
     limit becomes a job (202). A record naming another registered machine is refused (422); one naming an
     unregistered machine is diagnosed as this one, with a warning."""
-    def task() -> tuple[str, str, dict[str, Any]] | LibraryNotReady:
+    def task() -> tuple[str, str, dict[str, Any], dict[str, Any]] | LibraryNotReady:
         try:
             return engine.diagnosis_task(machine_id)  # 404 before the body is read
         except LibraryNotReady as exc:  # a large body is still accepted, as a job that waits for the library
@@ -255,17 +330,18 @@ async def diagnose_record(machine_id: MachineIdPath, request: Request, engine: E
         return JSONResponse(status_code=202, content=accepted.model_dump())
     if isinstance(prepared, LibraryNotReady):
         raise prepared
-    path, rig_toml, info = prepared
+    path, rig_toml, info, metadata = prepared
     try:
         docs = await engine.run_in_pool(diagnose_in_worker, path, rig_toml, info, bytes(body),
-                                        engine.settings.max_record_samples, engine.settings.max_record_channels)
+                                        engine.settings.max_record_samples, engine.settings.max_record_channels,
+                                        metadata)
     except LibraryFormatError:
         raise await run_in_threadpool(engine.library_unreadable, machine_id, path) from None
     if len(docs) != 1:
         raise RecordFormatError(f"the body holds {len(docs)} records: send such files to POST /v1/batches")
     diagnosis_id, row = await run_in_threadpool(engine.store_record_diagnosis, machine_id, docs[0])
     return DiagnosisPublic(id=diagnosis_id, machine_id=machine_id, created=row.get("created", 0.0),
-                           diagnosis=row.get("doc", docs[0]), report_url=f"/v1/diagnoses/{diagnosis_id}/report")
+                           diagnosis=row.get("doc") or split_plots(docs[0])[0], report_url=f"/v1/diagnoses/{diagnosis_id}/report")
 
 
 @router.get("/{machine_id}/diagnoses", response_model=Page[DiagnosisSummary])
