@@ -39,6 +39,7 @@ __all__ = [
     "TorsionalSupport",
     "Unbalance",
     "format_validation_error",
+    "parse_toml",
 ]
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -229,14 +230,7 @@ class RigConfig(_Frozen):
     @classmethod
     def from_toml_text(cls, text: str, *, source: str = "rig configuration") -> RigConfig:
         """Parse TOML text into a validated configuration (nesting beyond `MAX_NESTING` is refused first)."""
-        _check_toml_nesting(text, source)
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelError(f"invalid {source}: not valid TOML ({exc})") from None
-        except (RecursionError, MemoryError):
-            raise ModelError(f"invalid {source}: nested too deeply") from None
-        return cls.from_mapping(data, source=source)
+        return cls.from_mapping(parse_toml(text, source=source), source=source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> RigConfig:
@@ -264,6 +258,17 @@ before it is parsed, as the JSON body parser refuses deep JSON."""
 _TOML_TOKEN = re.compile(r'"""|\'\'\'|["\'#\[\]{}=,.\n]')
 _TOML_STRING_END = {'"': re.compile(r'(?:[^"\\\n]|\\.)*"'), "'": re.compile(r"[^'\n]*'"),
                     '"""': re.compile(r'(?:[^\\]|\\.)*?"""', re.S), "'''": re.compile(r".*?'''", re.S)}
+
+
+def parse_toml(text: str, *, source: str) -> dict[str, Any]:
+    """TOML text as a table, refusing nesting beyond `MAX_NESTING` before it is parsed; `ModelError` says why."""
+    _check_toml_nesting(text, source)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"invalid {source}: not valid TOML ({exc})") from None
+    except (RecursionError, MemoryError):
+        raise ModelError(f"invalid {source}: nested too deeply") from None
 
 
 def _check_toml_nesting(text: str, source: str) -> None:

@@ -41,7 +41,7 @@ from service.schemas import (
     Page,
 )
 from service.storage import new_id
-from simulator.config import RigConfig, format_validation_error
+from simulator.config import RigConfig, format_validation_error, parse_toml
 from simulator.errors import ModelError
 from simulator.examples import load_rig
 
@@ -117,10 +117,7 @@ def _parse(model: type[BaseModel], raw: bytes, content_type: str, query: dict[st
     try:
         if toml:
             text = raw.decode("utf-8", errors="replace")
-            try:
-                doc = tomllib.loads(text)
-            except tomllib.TOMLDecodeError:
-                doc = {}  # the rig's parser says what is wrong, with the line
+            doc = parse_toml(text, source="rig_toml")
             if isinstance(doc.get("machine"), dict):  # the machine's metadata beside its rig
                 metadata = doc.pop("machine")
                 return model.model_validate({**given, "rig_config": doc, "metadata": metadata})
@@ -252,10 +249,13 @@ async def put_metadata(machine_id: MachineIdPath, request: Request, engine: Engi
 
     def put() -> dict[str, Any]:
         toml = request.headers.get("content-type", "").split(";")[0].strip().lower() in TOML_TYPES
-        try:
-            doc = tomllib.loads(raw.decode("utf-8", errors="replace")) if toml else json.loads(raw or b"null")
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise ModelError(f"the metadata is not valid {'TOML' if toml else 'JSON'}: {exc}") from None
+        if toml:
+            doc: Any = parse_toml(raw.decode("utf-8", errors="replace"), source="machine metadata")
+        else:
+            try:
+                doc = json.loads(raw or b"null")
+            except (json.JSONDecodeError, RecursionError, UnicodeDecodeError) as exc:
+                raise ModelError(f"the metadata is not valid JSON: {exc}") from None
         if engine.repo.machine(machine_id) is None:
             raise NotFound(f"machine {machine_id!r} is not registered")
         metadata = _metadata(doc if doc is not None else {})

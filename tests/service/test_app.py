@@ -227,7 +227,9 @@ def test_report_page(client, tmp_path):
     report = client.get(r.json()["report_url"])
     assert report.status_code == 200 and report.headers["content-type"].startswith("text/html")
     page = report.text
-    assert "combined misalignment" in page and page.count("<svg") == 2
+    assert "combined misalignment" in page and page.count("<svg") >= 10  # spectra + the engineer's plots
+    for ident in ('id="orbit-', 'id="centreline-', 'id="waveform-0"', 'id="trend-offset"', 'id="polar-0"'):
+        assert ident in page
     assert "Order spectra" in page and "Evidence" in page and "zone-" in page and "Trend" in page
 
 
