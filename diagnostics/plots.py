@@ -77,15 +77,18 @@ def _resolve(angle_a: float, angle_b: float) -> np.ndarray:
     return np.linalg.inv(np.array([[math.cos(angle_a), math.sin(angle_a)], [math.cos(angle_b), math.sin(angle_b)]]))
 
 
-def _order_fit(samples: np.ndarray, phi: np.ndarray) -> tuple[float, np.ndarray]:
-    """(static part, complex amplitude A_k of orders 1..MAX_ORDER) with x ~ a + sum Re(A_k exp(i k phi))."""
+def _order_fits(samples: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(static parts (m,), complex amplitudes A_k (m, MAX_ORDER)) of the channels ``samples`` (m, n), with
+    x ~ a + sum_k Re(A_k exp(i k phi)): one least-squares solve for all channels (one design, many sides)."""
     columns = [np.ones_like(phi)]
-    for k in range(1, MAX_ORDER + 1):
-        columns += [np.cos(k * phi), np.sin(k * phi)]
+    base = np.exp(1j * phi)
+    power = np.ones_like(base)
+    for _ in range(MAX_ORDER):
+        power = power * base
+        columns += [power.real, power.imag]
     design = np.stack(columns, axis=1)
-    coef, *_ = np.linalg.lstsq(design, samples, rcond=None)
-    amplitudes = coef[1::2] - 1j * coef[2::2]
-    return float(coef[0]), amplitudes
+    coef, *_ = np.linalg.lstsq(design, samples.T, rcond=None)
+    return coef[0], (coef[1::2] - 1j * coef[2::2]).T
 
 
 def _decimate(per_rev: float) -> int:
@@ -135,11 +138,15 @@ def plot_data(record: Record, angle: ShaftAngle, machine: MachineContext | None 
     per_rev = fs / speed if speed > 0 else float(record.n_samples)
     kp_times = _keyphasor_times(angle, machine, record.duration_s)
     orbits, centreline = [], []
-    for station, name_a, name_b in xy_pairs(record):
+    pairs = xy_pairs(record)
+    names = sorted({name for _, a, b in pairs for name in (a, b)})
+    fits = dict(zip(names, zip(*_order_fits(np.stack([record.channel(n).samples for n in names]), phi),
+                               strict=True), strict=True)) if names else {}
+    for station, name_a, name_b in pairs:
         a, b = record.channel(name_a), record.channel(name_b)
         to_xy = _resolve(a.probe_angle_rad, b.probe_angle_rad)
-        static_a, amps_a = _order_fit(a.samples, phi)
-        static_b, amps_b = _order_fit(b.samples, phi)
+        (static_a, amps_a), (static_b, amps_b) = fits[name_a], fits[name_b]
+        static_a, static_b = float(static_a), float(static_b)
         n = min(record.n_samples, int(math.ceil(ORBIT_REVOLUTIONS * per_rev)) + 1)
         step = _decimate(per_rev)
         xy = to_xy @ np.stack([a.samples[:n:step] - static_a, b.samples[:n:step] - static_b])

@@ -5,8 +5,8 @@ First what a vibration engineer opens: the orbit of each XY probe pair, the shaf
 offset and angle with their 95 % intervals and of the vibration against the ISO zones (from the history
 points of its diagnoses up to this one; `service.plots`, drawn by `service.svg`); then the verdict's detail.
 
-Drawn with matplotlib's object-oriented API (`matplotlib.figure.Figure`, never pyplot, whose global
-state is not thread-safe) in a diagnosis worker process, once per diagnosis: the service stores the
+Drawn by `service.svg` (string building, no plotting library: a page is tens of milliseconds, and a fresh
+worker need not import matplotlib) in a diagnosis worker process, once per diagnosis: the service stores the
 page (`REPORT_VERSION` names this layout; a stored page of another version is drawn again). The trend
 is the machine's diagnoses up to this one, so the page is the same whenever it is opened.
 """
@@ -14,8 +14,6 @@ is the machine's diagnoses up to this one, so the page is the same whenever it i
 from __future__ import annotations
 
 import html
-import io
-import math
 import re
 from datetime import UTC, datetime
 from typing import Any
@@ -36,65 +34,36 @@ def _escape(text: str) -> str:
     return html.escape(_visible(text))
 
 
-def _svg(fig: Any) -> str:
-    buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight")
-    text = buf.getvalue()
-    return text[text.index("<svg"):]
-
-
-def _figure(width_in: float, height_in: float) -> Any:
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=(width_in, height_in), layout="tight")
-
-
 def _spectra_svg(doc: dict[str, Any]) -> str:
+    """Order spectra of up to 12 channels (torsion first: most telling), measured against the matched model,
+    with twice the noise floor; log scale (nm to mm)."""
+    from service.svg import COLORS, Axes
+
     items = list(doc["harmonics"].items())
-    channels = sorted(items, key=lambda kv: kv[1]["kind"] != "torsional")[:12]  # torsion first: most telling
-    cols = 3
-    rows = max(1, math.ceil(len(channels) / cols))
-    fig = _figure(11, 2.4 * rows)
-    axes = fig.subplots(rows, cols, squeeze=False)
-    for ax, (name, h) in zip(axes.ravel(), channels, strict=False):
-        scale, unit = (1e6, "um") if h["kind"].startswith("lateral") else (1e6, "urad")
+    channels = sorted(items, key=lambda kv: kv[1]["kind"] != "torsional")[:12]
+    charts = []
+    for k, (name, h) in enumerate(channels):
+        unit = "um" if h["kind"].startswith("lateral") else "urad"
         orders = h["orders"]
-        measured = [a * scale for a in h["amplitude"]]
-        model = [a * scale for a in h.get("model_amplitude", [0.0] * len(orders))]
-        floor = [2 * s * scale for s in h["noise_floor"]]
-        ax.bar([o - 0.18 for o in orders], measured, width=0.36, label="measured", color="#1f77b4")
-        ax.bar([o + 0.18 for o in orders], model, width=0.36, label="matched model", color="#ff7f0e")
-        ax.plot(orders, floor, "k:", lw=1, label="2 x noise floor")
-        ax.set_yscale("symlog", linthresh=max(min((f for f in floor if f > 0), default=1e-3), 1e-6))
-        ax.set_title(_visible(name), fontsize=9)
-        ax.set_xlabel("order", fontsize=8)
-        ax.set_ylabel(unit, fontsize=8)
-        ax.set_xticks(orders)
-        ax.tick_params(labelsize=7)
-    for ax in axes.ravel()[len(channels):]:
-        ax.axis("off")
-    axes[0, 0].legend(fontsize=7)
-    return _svg(fig)
+        ax = Axes(title=_visible(name), xlabel="order", ylabel=unit, width=300, height=190, log_y=True,
+                  plot_id=f"spectrum-{k}")
+        ax.bars([o - 0.18 for o in orders], [a * 1e6 for a in h["amplitude"]], width=0.36, color=COLORS[0],
+                label="measured" if k == 0 else None)
+        ax.bars([o + 0.18 for o in orders], [a * 1e6 for a in h.get("model_amplitude", [0.0] * len(orders))],
+                width=0.36, color=COLORS[3], label="matched model" if k == 0 else None)
+        ax.line(orders, [2 * s * 1e6 for s in h["noise_floor"]], color="#000", dash="2 2", width=1.0,
+                label="2 x noise floor" if k == 0 else None)
+        charts.append(ax.svg())
+    return "".join(charts)
 
 
-def _trend_svg(trend: list[dict[str, Any]], current_id: str) -> str:
-    fig = _figure(11, 2.6)
-    ax1 = fig.subplots()
-    if trend:
-        t = [datetime.fromtimestamp(r["created"], UTC) for r in trend]
-        ax1.plot(t, [r["offset_m"] * 1e3 for r in trend], "o-", color="#1f77b4", label="offset (mm)")
-        ax2 = ax1.twinx()
-        ax2.plot(t, [r["angle_rad"] * 1e3 for r in trend], "s--", color="#d62728", label="angle (mrad)")
-        ax2.set_ylabel("angle, mrad", fontsize=8)
-        for r, when in zip(trend, t, strict=True):
-            if r["id"] == current_id:
-                ax1.axvline(when, color="grey", lw=0.8)
-        ax1.legend(loc="upper left", fontsize=7)
-        ax2.legend(loc="upper right", fontsize=7)
-    ax1.set_ylabel("offset, mm", fontsize=8)
-    ax1.set_title("trend of this machine's diagnoses, up to this one", fontsize=9)
-    fig.autofmt_xdate()
-    return _svg(fig)
+def _summary_history(trend: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Trend summaries (the diagnoses' table) in the shape of history points, for diagnoses kept before
+    their history points were (offset and angle with their bounds; no vibration level)."""
+    return [{"id": r["id"], "created": r["created"],
+             "offset_m": {"estimate": r["offset_m"], "low": r.get("offset_low_m"), "high": r.get("offset_high_m")},
+             "angle_rad": {"estimate": r["angle_rad"], "low": r.get("angle_low_rad"),
+                           "high": r.get("angle_high_rad")}, "zone": r.get("zone")} for r in trend]
 
 
 def _table(rows: list[list[str]], header: list[str]) -> str:
@@ -122,8 +91,9 @@ def render_report(diagnosis: dict[str, Any], machine: dict[str, Any], trend: lis
     history points of its machine's diagnoses up to it (oldest first); ``trend`` the summaries, drawn when
     there is no history (diagnoses from before plot data was kept)."""
     doc = diagnosis["doc"]
-    engineer = _engineer_plots(plots, history or [])
-    trend_html = engineer["trend"] if history else _trend_svg(trend, diagnosis["id"])
+    history = history or _summary_history(trend)
+    engineer = _engineer_plots(plots, history)
+    trend_html = engineer["trend"]
     e = _escape
     verdict = doc["condition"].replace("_", " ")
     probs = _table([[e(k), f"{v:.3f}"] for k, v in sorted(doc["probabilities"].items(), key=lambda i: -i[1])],
@@ -169,7 +139,7 @@ th {{ background: #f3f3f3; }} td:first-child, th:first-child {{ text-align: left
 library {e(str(doc['library'].get('rig', '')))} ({e(str(doc['library'].get('rig_hash', '')))})</p>
 <h2>Orbits (unfiltered, 1X and 2X filtered)</h2><div class="plots">{engineer['orbit']}</div>
 <h2>Shaft centreline</h2><div class="plots">{engineer['centreline']}</div>
-<h2>Trend</h2><div class="plots">{trend_html}</div>
+<h2>Trend (this machine's diagnoses up to this one)</h2><div class="plots">{trend_html}</div>
 <h2>Bode (1X, 2X) over the machine's history</h2><div class="plots">{engineer['bode']}</div>
 <h2>Polar (1X, 2X) over the machine's history</h2><div class="plots">{engineer['polar']}</div>
 <h2>Waveforms with the keyphasor</h2><div class="plots">{engineer['waveform']}</div>

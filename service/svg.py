@@ -48,15 +48,32 @@ class Axes:
     """One chart: call the drawing methods in order, then `svg()`."""
 
     def __init__(self, *, title: str, xlabel: str = "", ylabel: str = "", width: int = 360, height: int = 300,
-                 equal: bool = False, time_axis: bool = False, plot_id: str | None = None) -> None:
+                 equal: bool = False, time_axis: bool = False, log_y: bool = False, plot_id: str | None = None) -> None:
         self.title, self.xlabel, self.ylabel = title, xlabel, ylabel
         self.width, self.height, self.equal, self.time_axis = width, height, equal, time_axis
+        self.log_y = log_y
+        """y values are drawn on a log10 scale (values <= 0 are left out); ticks at the decades."""
         self.plot_id = plot_id
         self._items: list[tuple[str, tuple, dict]] = []
         self._x: list[float] = []
         self._y: list[float] = []
         self._legend: list[tuple[str, str]] = []
         self.notes: list[str] = []
+
+    def _ty(self, ys: Sequence[float | None]) -> list[float | None]:
+        if not self.log_y:
+            return list(ys)
+        return [math.log10(y) if y is not None and math.isfinite(y) and y > 0 else None for y in ys]
+
+    def bars(self, xs: Sequence[float], heights: Sequence[float | None], *, width: float, color: str = COLORS[0],
+             label: str | None = None) -> None:
+        """Bars of ``width`` (data units) centred on ``xs``, from the bottom of the plot to ``heights``."""
+        pts = _finite(xs, self._ty(heights))
+        if pts:
+            self._extent([(x - width / 2, y) for x, y in pts] + [(x + width / 2, y) for x, y in pts])
+            self._items.append(("bars", (pts, width), {"color": color}))
+            if label:
+                self._legend.append((label, color))
 
     # --- drawing (recorded, placed once the ranges are known) ---
     def _extent(self, pts: list[tuple[float, float]]) -> None:
@@ -65,7 +82,7 @@ class Axes:
 
     def line(self, xs: Sequence[float | None], ys: Sequence[float | None], *, color: str = COLORS[0],
              width: float = 1.3, dash: str | None = None, label: str | None = None, closed: bool = False) -> None:
-        pts = _finite(xs, ys)
+        pts = _finite(xs, self._ty(ys))
         if pts:
             self._extent(pts)
             self._items.append(("line", (pts,), {"color": color, "width": width, "dash": dash, "closed": closed}))
@@ -74,7 +91,7 @@ class Axes:
 
     def markers(self, xs: Sequence[float | None], ys: Sequence[float | None], *, color: str = COLORS[0],
                 r: float = 3.0, label: str | None = None, filled: bool = True) -> None:
-        pts = _finite(xs, ys)
+        pts = _finite(xs, self._ty(ys))
         if pts:
             self._extent(pts)
             self._items.append(("markers", (pts,), {"color": color, "r": r, "filled": filled}))
@@ -83,7 +100,7 @@ class Axes:
 
     def band(self, xs: Sequence[float | None], lo: Sequence[float | None], hi: Sequence[float | None], *,
              color: str = COLORS[0], label: str | None = None) -> None:
-        low, high = _finite(xs, lo), _finite(xs, hi)
+        low, high = _finite(xs, self._ty(lo)), _finite(xs, self._ty(hi))
         if low and len(low) == len(high):
             self._extent(low + high)
             self._items.append(("band", (low, high), {"color": color}))
@@ -99,7 +116,9 @@ class Axes:
                 self._legend.append((label, color))
 
     def hline(self, y: float, *, color: str = "#888", dash: str | None = "5 3", label: str | None = None) -> None:
-        if math.isfinite(y):
+        (ty,) = self._ty([y])
+        if ty is not None and math.isfinite(ty):
+            y = ty
             self._y.append(y)
             self._items.append(("hline", (y,), {"color": color, "dash": dash, "label": label}))
 
@@ -165,9 +184,11 @@ class Axes:
             label = datetime.fromtimestamp(t, UTC).strftime("%m-%d %H:%M") if self.time_axis else _fmt(t)
             out.append(f'<line x1="{px(t):.1f}" y1="{top}" x2="{px(t):.1f}" y2="{top + ph}" stroke="#eee"/>'
                        f'<text x="{px(t):.1f}" y="{top + ph + 12}" text-anchor="middle">{e(label)}</text>')
-        for t in nice_ticks(y0, y1):
+        yticks = [float(t) for t in range(math.ceil(y0), math.floor(y1) + 1)] if self.log_y else nice_ticks(y0, y1)
+        for t in yticks:
+            label = f"{10 ** t:g}" if self.log_y else _fmt(t)
             out.append(f'<line x1="{left}" y1="{py(t):.1f}" x2="{left + pw}" y2="{py(t):.1f}" stroke="#eee"/>'
-                       f'<text x="{left - 4}" y="{py(t) + 3:.1f}" text-anchor="end">{e(_fmt(t))}</text>')
+                       f'<text x="{left - 4}" y="{py(t) + 3:.1f}" text-anchor="end">{e(label)}</text>')
         out.append(f'<text x="{left + pw / 2:.0f}" y="{self.height - 6}" text-anchor="middle">{e(self.xlabel)}</text>')
         out.append(f'<text transform="translate(12,{top + ph / 2:.0f}) rotate(-90)" text-anchor="middle">'
                    f'{e(self.ylabel)}</text>')
@@ -182,6 +203,12 @@ class Axes:
                 fill = kw["color"] if kw["filled"] else "none"
                 out.extend(f'<circle cx="{px(x):.1f}" cy="{py(y):.1f}" r="{kw["r"]}" fill="{fill}" '
                            f'stroke="{kw["color"]}"/>' for x, y in args[0])
+            elif kind == "bars":
+                pts, w = args
+                for x, y in pts:
+                    x_left, x_right = px(x - w / 2), px(x + w / 2)
+                    out.append(f'<rect x="{x_left:.1f}" y="{py(y):.1f}" width="{max(x_right - x_left, 0.5):.1f}" '
+                               f'height="{max(top + ph - py(y), 0):.1f}" fill="{kw["color"]}"/>')
             elif kind == "band":
                 low, high = args
                 out.append(f'<polygon points="{path(low + high[::-1])}" fill="{kw["color"]}" fill-opacity="0.18" '

@@ -1,4 +1,4 @@
-"""Reports: drawn once with matplotlib's object-oriented API (never pyplot), stored, then served as stored."""
+"""Reports: drawn once (hand-written SVG, no plotting library), stored, then served as stored."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def test_concurrent_first_requests_render_the_report_once(client, monkeypatch):
     assert len(renders) == 1 and len(set(pages)) == 1 and len(pages) == 4
 
 
-def test_rendering_in_threads_uses_no_pyplot():
+def test_rendering_in_threads_uses_no_plotting_library():
     code = """
 import json, sys, threading, time
 sys.path.insert(0, '.')
@@ -67,8 +67,9 @@ threads = [threading.Thread(target=lambda k=k: pages.append(render_report(
     {'id': f'dx_{k}', 'created': time.time(), 'doc': doc}, {'id': 'paper', 'name': 'p'}, []))) for k in range(3)]
 [t.start() for t in threads]
 [t.join() for t in threads]
-assert len(pages) == 3 and all(p.count('<svg') == 2 for p in pages)
+assert len(pages) == 3 and all(p.count('id="spectrum-') >= 3 for p in pages)
 assert 'matplotlib.pyplot' not in sys.modules, 'pyplot was imported'
+assert 'matplotlib' not in sys.modules, 'the report needs no plotting library'
 print('ok')
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -89,4 +90,4 @@ def test_the_trend_ends_at_the_diagnosis_of_the_report():
     now = time.time()
     trend = [{"id": f"dx_{k}", "created": now - 60 * (5 - k), "offset_m": 2e-4, "angle_rad": 4e-3} for k in range(5)]
     page = render_report({"id": "dx_4", "created": now, "doc": doc}, {"id": "paper", "name": "p"}, trend)
-    assert "up to this one" in page and page.count("<svg") == 2
+    assert "up to this one" in page and 'id="trend-offset"' in page and 'id="trend-angle"' in page
