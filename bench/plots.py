@@ -10,7 +10,7 @@ plain-named CSV exports (8 lateral probes, 2 torsional, a keyphasor; 2 s at 8 kH
 - each per-diagnosis plot (orbit, centreline, waveform) and each machine-history plot (trend, Bode, polar
   over the N diagnoses), JSON and SVG: 20 requests each, p50;
 - in the process, on one record: what computing the plot data adds to a diagnosis (median of 5, ratio),
-  and the report's drawing split into the matplotlib order spectra and the hand-written SVG plots.
+  and the report's drawing split into the order spectra and the engineer's plots (both hand-written SVG).
 Targets (issue 16): report p50 <= 300 ms once rendered, <= 1.5 s first render; history plots on request
 within the same 300 ms.
 """
@@ -97,8 +97,11 @@ def _in_process(rec, doc_row: dict, machine: dict, history: list[dict], plots: d
     from diagnostics.plots import plot_data
     from service.report import _engineer_plots, _spectra_svg, render_report
 
+    from threadpoolctl import threadpool_limits
+
     ctx = MachineContext.from_mapping({"points": _points(rec)})
     dx, pl = [], []
+    limits = threadpool_limits(limits=1, user_api="blas")  # as in the service's workers
     for _ in range(5):
         t0 = time.perf_counter()
         d = diagnose(rec, None, machine=ctx)
@@ -106,7 +109,8 @@ def _in_process(rec, doc_row: dict, machine: dict, history: list[dict], plots: d
         plot_data(rec, d.speed, ctx)
         pl.append(time.perf_counter() - t1)
         dx.append(t1 - t0)
-    print(f"in process: model-free diagnosis {1e3 * statistics.median(dx):.0f} ms, its plot data "
+    limits.unregister()
+    print(f"in process (BLAS on one thread, as in a worker): model-free diagnosis {1e3 * statistics.median(dx):.0f} ms, its plot data "
           f"{1e3 * statistics.median(pl):.1f} ms (ratio {statistics.median(pl) / statistics.median(dx):.3f})")
     render_report(doc_row, machine, [], plots, history)  # warm: matplotlib imported, fonts cached
     sp, en, full = [], [], []
@@ -122,7 +126,7 @@ def _in_process(rec, doc_row: dict, machine: dict, history: list[dict], plots: d
         en.append(t2 - t1)
         full.append(t3 - t2)
     print(f"report drawing (warm, median of 5): whole page {1e3 * statistics.median(full):.0f} ms = order spectra "
-          f"(matplotlib) {1e3 * statistics.median(sp):.0f} ms + orbit/centreline/waveform/trend/Bode/polar (SVG) "
+          f"{1e3 * statistics.median(sp):.0f} ms + orbit/centreline/waveform/trend/Bode/polar (SVG) "
           f"{1e3 * statistics.median(en):.1f} ms with {len(history)} history points")
 
 

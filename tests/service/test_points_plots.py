@@ -141,3 +141,22 @@ def test_machine_history_plots_need_no_reanalysis(client, monkeypatch):
     for plot in ("trend", "bode", "polar"):
         _svg_ok(client.get(f"/v1/machines/k104/plots/{plot}", params={"format": "svg"}).text)
     assert client.get("/v1/machines/nope/plots/trend").status_code == 404
+
+
+def test_a_batch_for_a_machine_reads_its_files_by_the_points_and_keeps_their_plots(client):
+    import time
+
+    rec = record(seed=14)
+    client.post("/v1/machines", json={"id": "k105", "rig": "paper", "metadata": {"points": _points(rec, volts=True)}})
+    files = [("files", (f"export{k}.csv", _plain_csv(record(seed=30 + k), volts=True), "text/csv")) for k in range(2)]
+    batch = client.post("/v1/batches", files=files, data={"machine_id": "k105"}).json()
+    deadline = time.monotonic() + 120
+    while batch["status"] not in ("done", "failed", "partial") and time.monotonic() < deadline:
+        time.sleep(0.2)
+        batch = client.get(f"/v1/batches/{batch['id']}").json()
+    assert batch["status"] == "done", batch
+    assert any("'ch17'" in w for f in batch["files"] for w in f["warnings"])
+    for result in batch["results"]:
+        orbit = client.get(f"/v1/diagnoses/{result['id']}/plots/orbit").json()
+        assert orbit["pairs"] and "_plots" not in client.get(f"/v1/diagnoses/{result['id']}").json()["diagnosis"]
+    assert set(client.get("/v1/machines/k105/plots/trend").json()["ids"]) == {r["id"] for r in batch["results"]}
