@@ -244,12 +244,12 @@ def test_report_renders_in_headless_chromium(client, tmp_path):
     shot = tmp_path / "report.png"
     subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                     "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,1600",
+                    f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,9000",
                     f"--screenshot={shot}", page.as_uri()], check=True, capture_output=True, timeout=120)
     import matplotlib.image
 
     pixels = matplotlib.image.imread(shot)
-    assert pixels.shape[:2] == (1600, 1200)
+    assert pixels.shape[:2] == (9000, 1200)  # the whole page: the engineer's plots, then the spectra
     colours = pixels[..., :3].reshape(-1, 3)
     blue = ((colours[:, 2] > 0.6) & (colours[:, 0] < 0.3)).mean()  # the measured bars are drawn
     orange = ((colours[:, 0] > 0.9) & (colours[:, 1] > 0.4) & (colours[:, 1] < 0.6) & (colours[:, 2] < 0.2)).mean()

@@ -160,3 +160,47 @@ def test_a_batch_for_a_machine_reads_its_files_by_the_points_and_keeps_their_plo
         orbit = client.get(f"/v1/diagnoses/{result['id']}/plots/orbit").json()
         assert orbit["pairs"] and "_plots" not in client.get(f"/v1/diagnoses/{result['id']}").json()["diagnosis"]
     assert set(client.get("/v1/machines/k105/plots/trend").json()["ids"]) == {r["id"] for r in batch["results"]}
+
+
+def _chromium():
+    import shutil
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (.ci/run installs it)")
+    return chromium
+
+
+def _browse(chromium, path, tmp_path, *args):
+    import subprocess
+
+    return subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                           f"--user-data-dir={tmp_path / 'profile'}", *args, path.as_uri()],
+                          check=True, capture_output=True, text=True, timeout=120).stdout
+
+
+@pytest.mark.slow
+def test_every_plot_renders_in_headless_chromium(client, tmp_path):
+    """Each plot's SVG, as served, is parsed by the browser (no XML error page) and draws its lines."""
+    import matplotlib.image
+
+    chromium = _chromium()
+    rec = record(seed=15)
+    client.post("/v1/machines", json={"id": "k106", "rig": "paper", "metadata": {
+        "bearing_clearances_um": {"4": 150}, "points": _points(rec, volts=True)}})
+    ids = [client.post("/v1/machines/k106/diagnoses", content=_plain_csv(record(seed=40 + k), volts=True)).json()["id"]
+           for k in range(3)]
+    urls = {p: f"/v1/diagnoses/{ids[-1]}/plots/{p}" for p in ("orbit", "centreline", "waveform")}
+    urls |= {p: f"/v1/machines/k106/plots/{p}" for p in ("trend", "bode", "polar")}
+    for plot, url in urls.items():
+        path = tmp_path / f"{plot}.svg"
+        path.write_text(client.get(url, params={"format": "svg"}).text)
+        dom = _browse(chromium, path, tmp_path, "--dump-dom")
+        assert "<svg" in dom and "parsererror" not in dom and "error on line" not in dom, plot
+        shot = tmp_path / f"{plot}.png"
+        _browse(chromium, path, tmp_path, "--window-size=1100,900", f"--screenshot={shot}")
+        colours = matplotlib.image.imread(shot)[..., :3].reshape(-1, 3)
+        drawn = ((colours[:, 2] > 0.6) & (colours[:, 0] < 0.3)).mean() + \
+            ((colours[:, 0] > 0.7) & (colours[:, 1] < 0.3) & (colours[:, 2] < 0.3)).mean()  # blue or red lines
+        assert drawn > 1e-4 and (colours.std(axis=0) > 0.02).all(), (plot, drawn)
