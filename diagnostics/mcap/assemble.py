@@ -56,6 +56,8 @@ class ChannelBlocks:
     """The measurement point the topic carries (`diagnostics.points`), which names the channel."""
     point_factor: float | None = None
     """SI per unit of the samples, from the point (its unit or sensitivity); None: the channel's unit."""
+    point_unit: str | None = None
+    """The unit the point's samples arrive in (V with a sensitivity): a block saying another is warned about."""
     """Most samples that hint may reserve (from the file's size and the read's sample limit)."""
     log_timed: bool = False
     """Some block had no time field: its time is the message's ``log_time``, which may jitter."""

@@ -175,7 +175,8 @@ class _Reading:
                              unit=None, probe_angle_rad=point.probe_angle_rad,
                              rate_hz=float(rate) if rate else None,
                              decode=decoder_for(channel.topic, channel.message_encoding, schema),
-                             point_name=point.name, point_factor=point.factor)
+                             point_name=point.name, point_factor=point.factor,
+                             point_unit="V" if point.sensitivity is not None else (point.unit or resolved.doc["unit"]))
 
     def take_message(self, item: Message) -> None:
         info = self.channels.get(item.channel_id)
@@ -195,6 +196,9 @@ class _Reading:
                 from None
         if unit and info.unit is None:
             info.unit = unit
+            if info.point_unit is not None and unit != info.point_unit:
+                self.warnings.append(f"signal {info.topic!r} (point {info.point_name!r}): its blocks say unit {unit}, "
+                                     f"the point {info.point_unit}: read as {info.point_unit}")
         if time_ns is None:
             time_ns = item.log_time
             info.log_timed = True

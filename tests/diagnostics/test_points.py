@@ -167,6 +167,13 @@ def test_mcap_topics_map_to_points_by_pattern(record, tmp_path):
     assert [c.name for c in rec.channels] == ["P0", "P1"]
     np.testing.assert_allclose(rec.channels[0].samples, lateral[0].samples)
     assert any("MCAP topic" in w and "not used" in w for w in rec.warnings)
+    assert not any("blocks say unit" in w for w in rec.warnings)
+    volts = PointSet((MeasurementPoint(name="P0", kind=lateral[0].kind, station=lateral[0].station,
+                                       probe_angle_rad=lateral[0].probe_angle_rad, sensitivity=7870.0,
+                                       topics=(f"/*/st{lateral[0].station}/x",)),))
+    rec = read(path, points=volts)  # blocks in metres read by a point in volts: said, and read as volts
+    assert any("blocks say unit m, the point V" in w for w in rec.warnings)
+    np.testing.assert_allclose(rec.channels[0].samples, lateral[0].samples / 7870.0)
 
 
 @pytest.mark.parametrize(("doc", "message"), [
