@@ -19,6 +19,9 @@ MachinePlot = Literal["trend", "bode", "polar"]
 DIAGNOSIS_PLOTS: tuple[str, ...] = ("orbit", "centreline", "waveform")
 MACHINE_PLOTS: tuple[str, ...] = ("trend", "bode", "polar")
 UM = 1e6
+BODE_MIN_SPEED_SPAN = 0.01
+"""A Bode plot is drawn against speed when the speeds span at least this fraction of the highest, else
+against time (a machine at constant speed: the amplitude and phase over its history)."""
 
 
 def diagnosis_plot(plots: dict[str, Any], kind: str) -> dict[str, Any]:
@@ -157,16 +160,21 @@ def _bode_svgs(data: dict[str, Any]) -> list[str]:
     out = []
     for k, (name, ch) in enumerate(_lateral_channels(data)):
         rpm = [None if s is None else s * 60 for s in ch["speed_hz"]]
-        amp = Axes(title=f"Bode {name}: amplitude", xlabel="speed, rpm", ylabel="um", width=360, height=200,
-                   plot_id=f"bode-amp-{k}")
-        ph = Axes(title=f"Bode {name}: phase", xlabel="speed, rpm", ylabel="deg", width=360, height=200,
-                  plot_id=f"bode-phase-{k}")
+        known = [r for r in rpm if r is not None]
+        by_time = not known or max(known) - min(known) < BODE_MIN_SPEED_SPAN * max(known)
+        x, xlabel = (ch["created"], "time (UTC)") if by_time else (rpm, "speed, rpm")
+        amp = Axes(title=f"Bode {name}: amplitude", xlabel=xlabel, ylabel="um", width=360, height=200,
+                   time_axis=by_time, plot_id=f"bode-amp-{k}")
+        ph = Axes(title=f"Bode {name}: phase", xlabel=xlabel, ylabel="deg", width=360, height=200,
+                  time_axis=by_time, plot_id=f"bode-phase-{k}")
+        if by_time:
+            amp.note("against time: the speed hardly changed over these diagnoses")
         for color, order in ((COLORS[0], "1X"), (COLORS[1], "2X")):
             a = [None if v is None else v * UM for v in ch[order]["amplitude"]]
             p = [None if v is None or not known else math.degrees(v)
                  for v, known in zip(ch[order]["phase_rad"], ch["phase_known"], strict=True)]
-            amp.markers(rpm, a, color=color, r=2.5, label=order)
-            ph.markers(rpm, p, color=color, r=2.5, label=order)
+            amp.markers(x, a, color=color, r=2.5, label=order)
+            ph.markers(x, p, color=color, r=2.5, label=order)
         out += [amp.svg(), ph.svg()]
     return out
 
