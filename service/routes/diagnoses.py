@@ -32,9 +32,10 @@ def get_diagnosis(diagnosis_id: str, engine: EngineDep) -> DiagnosisPublic:
             responses={200: {"content": {"text/html": {"schema": {"type": "string"}}},
                              "description": "the report page (self-contained: inline SVG plots)"}})
 async def get_report(diagnosis_id: str, engine: EngineDep) -> HTMLResponse:
-    """The diagnosis as a page: verdict, sizes, order spectra against the matched model, evidence, ISO zones,
-    and the machine's trend up to this diagnosis. Rendered on first request (seconds), stored, then served
-    as it is: a report does not change."""
+    """The diagnosis as a page: orbits, shaft centreline, the machine's trend, Bode and polar plots up to this
+    diagnosis, waveforms, then the verdict, sizes, order spectra against the matched model, evidence and ISO
+    zones. Rendered on first request (tens of milliseconds, in a worker), stored, then served as it is: a
+    report does not change."""
     page = await engine.report(diagnosis_id)
     if page is None:
         raise NotFound(f"diagnosis {diagnosis_id!r} does not exist")
