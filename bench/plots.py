@@ -92,12 +92,12 @@ def _p50(client: httpx.Client, url: str, n: int = 20, **params: str) -> tuple[fl
 
 
 def _in_process(rec, doc_row: dict, machine: dict, history: list[dict], plots: dict) -> None:
+    from threadpoolctl import threadpool_limits
+
     from diagnostics.machine import MachineContext
     from diagnostics.pipeline import diagnose
     from diagnostics.plots import plot_data
     from service.report import _engineer_plots, _spectra_svg, render_report
-
-    from threadpoolctl import threadpool_limits
 
     ctx = MachineContext.from_mapping({"points": _points(rec)})
     dx, pl = [], []
@@ -110,9 +110,10 @@ def _in_process(rec, doc_row: dict, machine: dict, history: list[dict], plots: d
         pl.append(time.perf_counter() - t1)
         dx.append(t1 - t0)
     limits.unregister()
-    print(f"in process (BLAS on one thread, as in a worker): model-free diagnosis {1e3 * statistics.median(dx):.0f} ms, its plot data "
+    print("in process (BLAS on one thread, as in a worker): model-free diagnosis "
+          f"{1e3 * statistics.median(dx):.0f} ms, its plot data "
           f"{1e3 * statistics.median(pl):.1f} ms (ratio {statistics.median(pl) / statistics.median(dx):.3f})")
-    render_report(doc_row, machine, [], plots, history)  # warm: matplotlib imported, fonts cached
+    render_report(doc_row, machine, [], plots, history)  # warm
     sp, en, full = [], [], []
     for _ in range(5):
         t0 = time.perf_counter()

@@ -50,8 +50,9 @@ def machine_plot(history: list[dict[str, Any]], kind: str) -> dict[str, Any]:
     channels: dict[str, dict[str, Any]] = {}
     for k, h in enumerate(history):
         for name, entry in (h.get("orders") or {}).items():
-            ch = channels.setdefault(name, {"kind": entry.get("kind"), "station": entry.get("station"),
-                                            "index": [], **{o: {"amplitude": [], "phase_rad": []} for o in ("1X", "2X")}})
+            empty = {o: {"amplitude": [], "phase_rad": []} for o in ("1X", "2X")}
+            ch = channels.setdefault(name, {"kind": entry.get("kind"), "station": entry.get("station"), "index": [],
+                                            **empty})
             ch["index"].append(k)
             for order in ("1X", "2X"):
                 value = entry.get(order) or {}
@@ -220,6 +221,7 @@ def stacked_svg(charts: list[str], title: str) -> str:
         parts.append(chart.replace("<svg ", f'<svg x="0" y="{y}" ', 1))
         y, width = y + h, max(width, w)
     if not parts:
-        parts, y, width = [f'<text x="10" y="20" font-family="sans-serif">{html.escape(title)}: no data</text>'], 30, 300
+        empty = f'<text x="10" y="20" font-family="sans-serif">{html.escape(title)}: no data</text>'
+        parts, y, width = [empty], 30, 300
     return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{y}" viewBox="0 0 {width} {y}">'
             f'<title>{html.escape(title)}</title>{"".join(parts)}</svg>')

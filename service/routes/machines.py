@@ -341,7 +341,8 @@ async def diagnose_record(machine_id: MachineIdPath, request: Request, engine: E
         raise RecordFormatError(f"the body holds {len(docs)} records: send such files to POST /v1/batches")
     diagnosis_id, row = await run_in_threadpool(engine.store_record_diagnosis, machine_id, docs[0])
     return DiagnosisPublic(id=diagnosis_id, machine_id=machine_id, created=row.get("created", 0.0),
-                           diagnosis=row.get("doc") or split_plots(docs[0])[0], report_url=f"/v1/diagnoses/{diagnosis_id}/report")
+                           diagnosis=row.get("doc") or split_plots(docs[0])[0],
+                           report_url=f"/v1/diagnoses/{diagnosis_id}/report")
 
 
 @router.get("/{machine_id}/diagnoses", response_model=Page[DiagnosisSummary])
