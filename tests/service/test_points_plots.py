@@ -204,3 +204,25 @@ def test_every_plot_renders_in_headless_chromium(client, tmp_path):
         drawn = ((colours[:, 2] > 0.6) & (colours[:, 0] < 0.3)).mean() + \
             ((colours[:, 0] > 0.7) & (colours[:, 1] < 0.3) & (colours[:, 2] < 0.3)).mean()  # blue or red lines
         assert drawn > 1e-4 and (colours.std(axis=0) > 0.02).all(), (plot, drawn)
+
+
+def test_gap_volts_and_micrometres_diagnose_alike_through_the_model(client):
+    """The same record as gap volts (7.87 V/mm, reference -9 V) and as micrometres (the same readings and
+    reference): the library's model tier gives the same verdict and sizes."""
+    rec = record(seed=16)
+    gap_um = -9.0 / 7.87e3 * 1e6
+    metres_points = [{**p, "unit": "um", "reference_gap_um": gap_um} if p["kind"].startswith("lateral") else p
+                     for p in _points(rec)]
+    client.post("/v1/machines", json={"id": "k107", "rig": "paper", "metadata": {"points": _points(rec, volts=True)}})
+    client.post("/v1/machines", json={"id": "k108", "rig": "paper", "metadata": {"points": metres_points}})
+    t = np.arange(rec.n_samples) / rec.sample_rate_hz
+    cols = [t] + [c.samples * 1e6 + gap_um if c.kind.startswith("lateral") else c.samples for c in rec.channels]
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack(cols), delimiter=",", comments="", fmt="%.15g",
+               header="time_s," + ",".join(f"K101-{c.name.upper()}" for c in rec.channels))
+    volts = client.post("/v1/machines/k107/diagnoses", content=_plain_csv(rec, volts=True)).json()["diagnosis"]
+    um = client.post("/v1/machines/k108/diagnoses", content=buf.getvalue().encode()).json()["diagnosis"]
+    assert volts["method"] == um["method"] == "model" and volts["condition"] == um["condition"]
+    for key in ("offset_m", "angle_rad"):
+        assert volts[key]["estimate"] == pytest.approx(um[key]["estimate"], rel=1e-6, abs=1e-12)
+    assert volts["fit"]["static_gaps"] == um["fit"]["static_gaps"]
