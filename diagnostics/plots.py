@@ -118,10 +118,20 @@ def _ellipse(ax: complex, ay: complex, k: int, rotation: str) -> dict[str, Any]:
     y = np.real(ay * np.exp(1j * theta))
     sense = "x_to_y" if forward >= backward else "y_to_x"
     mark = np.real(ax), np.real(ay)  # phi = 0 mod 2 pi: the reference mark at the x axis
-    return {"order": k, "x_m": x.tolist(), "y_m": y.tolist(), "semi_major_m": forward + backward,
+    return {"order": k, "x_m": _list(x), "y_m": _list(y), "semi_major_m": forward + backward,
             "semi_minor_m": abs(forward - backward), "forward_m": forward, "backward_m": backward,
             "sense": sense, "whirl": "forward" if sense == rotation else "reverse",
             "phase0_m": {"x_m": float(mark[0]), "y_m": float(mark[1])}}
+
+
+SIGNIFICANT_DIGITS = 6
+"""Digits kept of every plotted value: far finer than a plot resolves, and half the stored size of full
+precision (the plot data is kept with every diagnosis)."""
+
+
+def _list(values: np.ndarray) -> list[float]:
+    """``values`` as a list of floats rounded to `SIGNIFICANT_DIGITS` (JSON-ready, compact)."""
+    return [float(f"{v:.{SIGNIFICANT_DIGITS}g}") for v in np.asarray(values, dtype=float).tolist()]
 
 
 def _signed_area(x: np.ndarray, y: np.ndarray) -> float:
@@ -165,7 +175,7 @@ def plot_data(record: Record, angle: ShaftAngle, machine: MachineContext | None 
         area = _signed_area(xy[0], xy[1])
         orbits.append({"station": station, "probes": [name_a, name_b],
                        "probe_angles_deg": [math.degrees(a.probe_angle_rad), math.degrees(b.probe_angle_rad)],
-                       "unfiltered": {"t_s": (t[:n:step]).tolist(), "x_m": xy[0].tolist(), "y_m": xy[1].tolist(),
+                       "unfiltered": {"t_s": _list(t[:n:step]), "x_m": _list(xy[0]), "y_m": _list(xy[1]),
                                       "sense": "x_to_y" if area >= 0 else "y_to_x"},
                        "filtered": filtered, "keyphasor": marks, "whirl": filtered["1X"]["whirl"],
                        "rotation": machine.rotation})
@@ -183,9 +193,9 @@ def plot_data(record: Record, angle: ShaftAngle, machine: MachineContext | None 
                            if (clearance and referenced) else None})
     n = min(record.n_samples, int(math.ceil(WAVEFORM_REVOLUTIONS * per_rev)) + 1)
     step = _decimate(per_rev)
-    waveform = {"t_s": t[:n:step].tolist(),
+    waveform = {"t_s": _list(t[:n:step]),
                 "channels": [{"name": c.name, "kind": c.kind, "unit": c.unit, "station": c.station,
-                              "samples": c.samples[:n:step].tolist()} for c in record.channels],
+                              "samples": _list(c.samples[:n:step])} for c in record.channels],
                 "keyphasor_t_s": [tk for tk in kp_times if tk <= n / fs]}
     return {"schema": PLOTS_SCHEMA, "speed_hz": speed, "phase_known": angle.phase_known,
             "rotation": machine.rotation, "orbit": orbits, "centreline": centreline, "waveform": waveform}
