@@ -125,13 +125,17 @@ def _ellipse(ax: complex, ay: complex, k: int, rotation: str) -> dict[str, Any]:
 
 
 SIGNIFICANT_DIGITS = 6
-"""Digits kept of every plotted value: far finer than a plot resolves, and half the stored size of full
-precision (the plot data is kept with every diagnosis)."""
+"""Digits kept of every plotted series, relative to its largest value: far finer than a plot resolves, and
+half the stored size of full precision (the plot data is kept with every diagnosis)."""
 
 
 def _list(values: np.ndarray) -> list[float]:
-    """``values`` as a list of floats rounded to `SIGNIFICANT_DIGITS` (JSON-ready, compact)."""
-    return [float(f"{v:.{SIGNIFICANT_DIGITS}g}") for v in np.asarray(values, dtype=float).tolist()]
+    """``values`` as a list of floats rounded to `SIGNIFICANT_DIGITS` of the largest (JSON-ready, compact)."""
+    arr = np.asarray(values, dtype=float)
+    largest = float(np.max(np.abs(arr))) if arr.size else 0.0
+    if not (largest > 0 and math.isfinite(largest)):
+        return arr.tolist()
+    return np.round(arr, SIGNIFICANT_DIGITS - 1 - math.floor(math.log10(largest))).tolist()
 
 
 def _signed_area(x: np.ndarray, y: np.ndarray) -> float:

@@ -213,8 +213,11 @@ RECORD_JSON_SCHEMA: dict[str, Any] = {
         "sample_rate_hz": {"type": "number", "exclusiveMinimum": 0},
         "speed_hz": {"type": ["number", "null"], "exclusiveMinimum": 0},
         "channels": {"type": "array", "minItems": 1, "items": {
-            "type": "object", "required": ["kind", "samples"],
+            "type": "object", "required": ["samples"],
+            "description": "kind is required unless the channel names one of the machine's measurement points",
             "properties": {
+                "point": {"type": "string", "description": "a measurement point of the machine (name or tag): "
+                          "kind, station, direction and unit or sensitivity come from it"},
                 "name": {"type": "string"}, "station": {"type": ["integer", "null"]},
                 "kind": {"type": "string", "enum": ["lateral_x", "lateral_y", "torsional", "keyphasor"]},
                 "unit": {"type": "string", "enum": ["m", "um", "mm", "mil", "rad", "mrad", "deg", "V"]},
@@ -227,7 +230,8 @@ RECORD_JSON_SCHEMA: dict[str, Any] = {
 }
 RECORD_BODIES: dict[str, Any] = {"content": {
     "application/json": {"schema": RECORD_JSON_SCHEMA},
-    "text/csv": {"schema": {"type": "string", "description": "time_s,name:kind:station:unit[:probe_angle_deg],..."}},
+    "text/csv": {"schema": {"type": "string", "description": "time_s,name:kind:station:unit[:probe_angle_deg],... "
+                            "or, for a machine with measurement points, time_s,<point name or tag>,..."}},
     "application/x-npz": {"schema": {"type": "string", "format": "binary", "description": "an NPZ record"}},
     "application/x-mcap": {"schema": {"type": "string", "format": "binary", "description": "an MCAP recording"}},
     "application/octet-stream": {"schema": {"type": "string", "format": "binary",
