@@ -150,8 +150,8 @@ class PostgresRepository:
 
         now = time.time()
         try:
-            self._run("INSERT INTO machines VALUES (%s,%s,%s,%s,%s,%s)", (machine_id, name, rig_toml, rig_hash, now,
-                                                                          now))
+            self._run("INSERT INTO machines (id, name, rig_toml, rig_hash, created, updated) "
+                      "VALUES (%s,%s,%s,%s,%s,%s)", (machine_id, name, rig_toml, rig_hash, now, now))
         except UniqueViolation:
             raise Conflict(f"machine {machine_id!r} exists already: PUT or PATCH /v1/machines/{machine_id} "
                            "changes it") from None
@@ -162,7 +162,8 @@ class PostgresRepository:
         with self._pool.connection() as conn:
             old = conn.execute("SELECT rig_hash FROM machines WHERE id=%s FOR UPDATE", (machine_id,)).fetchone()
             row = conn.execute(
-                "INSERT INTO machines VALUES (%s,%s,%s,%s,%s,%s) ON CONFLICT (id) DO UPDATE SET name=excluded.name, "
+                "INSERT INTO machines (id, name, rig_toml, rig_hash, created, updated) VALUES (%s,%s,%s,%s,%s,%s) "
+                "ON CONFLICT (id) DO UPDATE SET name=excluded.name, "
                 "rig_toml=excluded.rig_toml, rig_hash=excluded.rig_hash, updated=excluded.updated RETURNING *",
                 (machine_id, name, rig_toml, rig_hash, now, now)).fetchone()
         return row, old is None or old["rig_hash"] != rig_hash
@@ -170,6 +171,10 @@ class PostgresRepository:
     def rename_machine(self, machine_id: str, name: str) -> dict[str, Any] | None:
         return self._one("UPDATE machines SET name=%s, updated=%s WHERE id=%s RETURNING *",
                          (name, time.time(), machine_id))
+
+    def set_machine_metadata(self, machine_id: str, metadata: dict[str, Any] | None) -> dict[str, Any] | None:
+        return self._one("UPDATE machines SET metadata=%s, updated=%s WHERE id=%s RETURNING *",
+                         (None if metadata is None else json.dumps(metadata), time.time(), machine_id))
 
     def machine(self, machine_id: str) -> dict[str, Any] | None:
         return self._one("SELECT * FROM machines WHERE id=%s", (machine_id,))
@@ -402,6 +407,24 @@ class PostgresRepository:
         self._run("INSERT INTO reports VALUES (%s,%s,%s,%s) ON CONFLICT (diagnosis_id) DO UPDATE SET "
                   "version=excluded.version, html=excluded.html, created=excluded.created",
                   (diagnosis_id, version, html, time.time()))
+
+    # plot data
+    def put_plots(self, diagnosis_id: str, *, history: dict[str, Any], plots: dict[str, Any]) -> None:
+        self._run("INSERT INTO diagnosis_plots SELECT id, machine_id, created, %s, %s FROM diagnoses WHERE id=%s "
+                  "ON CONFLICT (diagnosis_id) DO UPDATE SET history=excluded.history, plots=excluded.plots",
+                  (json.dumps(history), json.dumps(plots), diagnosis_id))
+
+    def plots(self, diagnosis_id: str) -> dict[str, Any] | None:
+        row = self._one("SELECT plots FROM diagnosis_plots WHERE diagnosis_id=%s", (diagnosis_id,))
+        return json.loads(row["plots"]) if row else None
+
+    def plot_history(self, machine_id: str, *, since: float | None, until: float | None, limit: int
+                     ) -> list[dict[str, Any]]:
+        rows = self._all(
+            "SELECT diagnosis_id, created, history FROM diagnosis_plots WHERE machine_id=%s AND created>=%s AND "
+            "created<=%s ORDER BY created DESC LIMIT %s",
+            (machine_id, since if since is not None else 0.0, until if until is not None else 1e300, limit))
+        return [{"id": r["diagnosis_id"], "created": r["created"], **json.loads(r["history"])} for r in rows][::-1]
 
     # api keys
     def add_key(self, name: str, key_hash: str) -> str:

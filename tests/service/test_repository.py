@@ -5,6 +5,7 @@ previous version."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -114,6 +115,24 @@ def test_diagnoses_are_listed_by_time_and_the_latest_per_machine(repo):
     assert [r["id"] for r in repo.diagnoses("k7", since=t, until=t, limit=10)] == [ids[1]]
     latest = repo.latest_diagnoses(limit=10)
     assert [(r["machine_id"], r["id"]) for r in latest] == [("k7", ids[2])]  # p1 has none
+
+
+def test_machine_metadata_and_plot_data_are_kept_and_the_history_read_by_time(repo):
+    repo.create_machine("k7", "k7", "[r]", "h")
+    meta = {"speed_range_rpm": [2400, 3600], "points": [{"name": "K101-DE-X", "kind": "lateral_x", "station": 3}]}
+    row = repo.set_machine_metadata("k7", meta)
+    assert row is not None and json.loads(row["metadata"]) == meta and json.loads(repo.machine("k7")["metadata"]) == meta
+    assert repo.set_machine_metadata("k7", None)["metadata"] is None and repo.set_machine_metadata("nope", meta) is None
+    ids = [repo.add_diagnosis(machine_id="k7", doc=DOC)[0] for _ in range(3)]
+    for k, i in enumerate(ids):
+        repo.put_plots(i, history={"offset_m": 1e-4 * k}, plots={"orbit": {"k": k}})
+    repo.put_plots(ids[0], history={"offset_m": 5e-5}, plots={"orbit": {"k": 9}})  # again: replaced, not added
+    repo.put_plots("dx_missing", history={}, plots={})  # no such diagnosis: nothing kept
+    assert repo.plots(ids[0]) == {"orbit": {"k": 9}} and repo.plots("dx_missing") is None
+    history = repo.plot_history("k7", since=None, until=None, limit=2)
+    assert [h["id"] for h in history] == ids[1:] and history[-1]["offset_m"] == pytest.approx(2e-4)
+    t = repo.diagnosis(ids[0])["created"]
+    assert [h["id"] for h in repo.plot_history("k7", since=t, until=t, limit=10)] == [ids[0]]
 
 
 def test_reports_are_kept_per_version(repo):
