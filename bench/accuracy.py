@@ -164,8 +164,8 @@ def report(results: list[dict]) -> None:
             print(f"   accuracy on detectable records, tier {tier:<10}: {_percent(right, len(part))}")
         right = sum(_right(r["truth"], r["diagnosis"].condition) for r in subset)
         print(f"   accuracy on all records (truth only, whatever the limit), tier any: {_percent(right, len(subset))}")
-        misaligned = [r for r in subset if r["truth"]["condition"] in MISALIGNED]
-        found = sum(r["diagnosis"].condition in MISALIGNED for r in misaligned)
+        misaligned = [r for r in subset if r["truth"]["condition"] in MISALIGNED_CONDITIONS]
+        found = sum(r["diagnosis"].condition in MISALIGNED_CONDITIONS for r in misaligned)
         print(f"   misaligned records called some misalignment, all records: {_percent(found, len(misaligned))}")
         benign = [r for r in subset if r["truth"]["condition"] in BENIGN]
         wrong = sum(r["diagnosis"].condition in MISALIGNED_CONDITIONS for r in benign)

@@ -121,7 +121,8 @@ def test_machine_metadata_and_plot_data_are_kept_and_the_history_read_by_time(re
     repo.create_machine("k7", "k7", "[r]", "h")
     meta = {"speed_range_rpm": [2400, 3600], "points": [{"name": "K101-DE-X", "kind": "lateral_x", "station": 3}]}
     row = repo.set_machine_metadata("k7", meta)
-    assert row is not None and json.loads(row["metadata"]) == meta and json.loads(repo.machine("k7")["metadata"]) == meta
+    assert row is not None and json.loads(row["metadata"]) == meta
+    assert json.loads(repo.machine("k7")["metadata"]) == meta
     assert repo.set_machine_metadata("k7", None)["metadata"] is None and repo.set_machine_metadata("nope", meta) is None
     ids = [repo.add_diagnosis(machine_id="k7", doc=DOC)[0] for _ in range(3)]
     for k, i in enumerate(ids):
