@@ -26,8 +26,8 @@ The models are compared by their evidence (uniform priors up to the configured b
 included), which gives calibrated probabilities and penalises a parameter the data do not need. The linear
 parameters (offset, angle, unbalance) are integrated exactly over their prior box, per eigen-direction, so
 no parameter's Occam factor exceeds its prior volume and one the record cannot see costs and gains nothing;
-the angles take the same integral on the curvature of their profile likelihood. A parameter estimated far
-beyond its prior bound (an unbalance above `max_unbalance_kg_m`) pays the likelihood's tail there. Fit
+the angles take the same integral on the curvature of their profile likelihood. The unbalance's prior
+bound widens to its estimate where the record shows more (a nuisance's bound is a normalisation). Fit
 quality is reported as its own figures: the fraction of the signal energy above noise the fit explains,
 and the goodness-of-fit p-value at the trusted model error. The detection limit of a
 component is the size that would move the fit by ``detection_sigma`` standard deviations once the other
@@ -394,12 +394,20 @@ def _occam(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles:
 
 
 def _nuisance_occam(weights: _Weights, nuisance: np.ndarray, config: DiagnosticsConfig) -> float:
-    """Occam factor of the unbalance (a uniform prior on a disc of radius `max_unbalance_kg_m` per disc, taken
-    as a square of the same area on each identifiable real direction)."""
+    """Occam factor of the unbalance: a uniform prior on a disc of radius `max_unbalance_kg_m` per disc, taken
+    as a square of the same area on each identifiable real direction, widened on a direction the record
+    determines well to cover its estimate where the record shows more. The bound on a nuisance is a normalisation, not a belief that a larger
+    unbalance cannot occur: a box that excluded a well-determined estimate would charge the likelihood's far
+    tail (a log evidence of 18000 for 30 g m against a 10 g m bound) and sink every class with an unbalance."""
     if not weights.nuisance_sv.size:
         return 0.0
-    half_width = 0.5 * math.sqrt(math.pi) * config.max_unbalance_kg_m
-    return _log_box_factor(weights.nuisance_sv**2, nuisance / weights.nuisance_sv, half_width)
+    estimate, spread = nuisance / weights.nuisance_sv, 1.0 / weights.nuisance_sv
+    bound = 0.5 * math.sqrt(math.pi) * config.max_unbalance_kg_m
+    # widened to cover the estimate (and 3 sigma) on a direction the record determines well; a direction it
+    # barely sees (sigma at or above the bound) keeps the bound, where the box cancels what fitting noise gains
+    determined = np.clip(1.0 - spread / bound, 0.0, 1.0)
+    half_width = bound + determined * np.maximum(np.abs(estimate) + 3.0 * spread - bound, 0.0)
+    return _log_box_factor(weights.nuisance_sv**2, estimate, half_width)
 
 
 def _jacobian(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,

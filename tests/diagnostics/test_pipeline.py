@@ -433,3 +433,13 @@ def test_a_direction_the_record_does_not_determine_is_not_reported(paper_rig, ba
     assert d.condition == "parallel_misalignment" and d.offset_m.low <= 0.2e-3 <= d.offset_m.high
     assert d.direction_rad is None and d.to_dict()["direction_rad"] is None
     assert any("direction is not determined" in w for w in d.warnings)
+
+
+def test_an_unbalance_beyond_the_prior_bound_does_not_sink_its_classes(paper_rig, bases):
+    """30 g m on each disc, three times `max_unbalance_kg_m`, with a 0.05 mm offset: the prior's bound on a
+    nuisance is a normalisation, not a belief that larger unbalances cannot occur. Integrating the likelihood
+    over a box that excludes the estimate cost the offset's fit a log evidence of 18000, and a 100 % model
+    error 'angular' fit won, handed to the rules."""
+    d = diagnose(_record(paper_rig, _op(offset_m=0.05e-3, unbalance=30e-3)), bases, coupling_stations=COUPLING)
+    assert d.method == "model" and d.condition == "parallel_misalignment"
+    assert d.offset_m.estimate == pytest.approx(0.05e-3, rel=0.1)
