@@ -396,9 +396,10 @@ def _occam(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles:
 def _nuisance_occam(weights: _Weights, nuisance: np.ndarray, config: DiagnosticsConfig) -> float:
     """Occam factor of the unbalance: a uniform prior on a disc of radius `max_unbalance_kg_m` per disc, taken
     as a square of the same area on each identifiable real direction, widened on a direction the record
-    determines well to cover its estimate where the record shows more. The bound on a nuisance is a normalisation, not a belief that a larger
-    unbalance cannot occur: a box that excluded a well-determined estimate would charge the likelihood's far
-    tail (a log evidence of 18000 for 30 g m against a 10 g m bound) and sink every class with an unbalance."""
+    determines well to cover its estimate where the record shows more. The bound on a nuisance is a
+    normalisation, not a belief that a larger unbalance cannot occur: a box that excluded a well-determined
+    estimate would charge the likelihood's far tail (a log evidence of 18000 for 30 g m against a 10 g m bound)
+    and sink every class with an unbalance."""
     if not weights.nuisance_sv.size:
         return 0.0
     estimate, spread = nuisance / weights.nuisance_sv, 1.0 / weights.nuisance_sv

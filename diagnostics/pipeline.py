@@ -94,6 +94,9 @@ class Diagnosis:
     direction_modulo_rad: float = 2 * math.pi
     """The direction is known modulo this: 2 pi, or pi (only the axis) when a record without a keyphasor
     cannot tell the direction from its opposite."""
+    suspected: str | None = None
+    """A misalignment class the model prefers whose fitted magnitude is below this record's detection limit:
+    the verdict is the simpler class (with its own, possibly low, probability); a dashboard flags this."""
 
     def to_dict(self) -> dict[str, Any]:
         """The ``couplingdx.diagnosis/1`` document."""
@@ -121,6 +124,8 @@ class Diagnosis:
             "probabilities": self.probabilities,
             "method": self.method,
             "tier_reason": self.tier_reason,
+            "suspected": None if self.suspected is None else
+            {"condition": self.suspected, "probability": self.probabilities.get(self.suspected, 0.0)},
             "speed_hz": {"value": self.speed_hz, "source": self.speed.source, "uncertainty": self.speed.uncertainty_hz,
                          "drift_hz_s": self.speed.drift_hz_s},
             "offset_m": self.offset_m.to_dict(),
@@ -249,7 +254,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         verdict = _model_verdict(fit, rules, evidence, config, warnings, model_reason)
     else:
         verdict = _rules_verdict(rules, model_reason, warnings)
-    condition, confidence, probabilities, method, reason, chosen = verdict
+    condition, confidence, probabilities, method, reason, chosen, suspected = verdict
     offset = angle_est = NO_INTERVAL
     direction = direction_sigma = None
     modulo = 2 * math.pi
@@ -274,7 +279,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         direction_rad=direction, direction_sigma_rad=direction_sigma, detection_offset_m=detect_a,
         detection_angle_rad=detect_phi, severity=severity, evidence=tuple(evidence), spectra=spectra, fit=fit,
         warnings=tuple(warnings), library=library or {}, wall_s=time.perf_counter() - started,
-        direction_modulo_rad=modulo,
+        direction_modulo_rad=modulo, suspected=suspected,
     )
 
 
@@ -315,7 +320,8 @@ def _fit_warnings(fit: FitResult, config: DiagnosticsConfig, warnings: list[str]
                                                                for treatment, channels in groups.items()))
 
 
-Verdict = tuple[str, float, dict[str, float], str, str, ConditionFit | None]
+Verdict = tuple[str, float, dict[str, float], str, str, ConditionFit | None, str | None]
+"""condition, confidence, probabilities, method, tier reason, the fit behind it, the suspected class."""
 
 
 def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceItem], config: DiagnosticsConfig,
@@ -325,9 +331,10 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
     _fold_unobservable(probabilities, fit, config, warnings)
     condition = max(CONDITIONS, key=probabilities.__getitem__)
     gated, demoted = _gate(condition, fit, probabilities)
+    suspected = None
     if demoted:  # the fallback keeps its own probability: the suspected class's mass stays where it is
         warnings.append(demoted)
-        condition = gated
+        condition, suspected = gated, condition
     confidence = probabilities[condition]
     model_misaligned = condition in MISALIGNED_CONDITIONS
     rules_misaligned = rules.condition in MISALIGNED_CONDITIONS
@@ -339,7 +346,7 @@ def _model_verdict(fit: FitResult, rules: RuleVerdict, evidence: list[EvidenceIt
             + (f"rules {', '.join(fired)} suggest misalignment" if rules_misaligned
                else "no rule fires although the model finds misalignment")
             + f"; confidence lowered by {DISAGREEMENT_FACTOR:g}x")
-    return condition, confidence, probabilities, "model", reason, fit.fits.get(condition)
+    return condition, confidence, probabilities, "model", reason, fit.fits.get(condition), suspected
 
 
 def _fold_unobservable(probabilities: dict[str, float], fit: FitResult, config: DiagnosticsConfig,
@@ -375,7 +382,8 @@ def _rules_verdict(rules: RuleVerdict, model_reason: str, warnings: list[str]) -
     else:
         probabilities["unknown"] = 1.0 - rules.confidence  # what the rules cannot establish
         warnings.append(f"model-free verdict ({rules.reason}) because {model_reason}")
-    return rules.condition, rules.confidence, probabilities, "model-free", f"{model_reason}; {rules.reason}", None
+    return (rules.condition, rules.confidence, probabilities, "model-free", f"{model_reason}; {rules.reason}", None,
+            None)
 
 
 def _direction(fit: ConditionFit, condition: str, machine: MachineContext, config: DiagnosticsConfig,

@@ -52,6 +52,8 @@ def format_diagnosis(d: Diagnosis) -> str:
     lines = [
         f"machine {d.machine_id or '-'}: {d.condition.replace('_', ' ').upper()} (confidence {d.confidence:.2f}, "
         f"{d.method} tier: {d.tier_reason})",
+        *([f"SUSPECTED: {d.suspected.replace('_', ' ')} (probability {d.probabilities[d.suspected]:.2f}), "
+           "below this record's detection limit"] if d.suspected else []),
         "probabilities: " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(d.probabilities.items(), key=lambda i: -i[1])),
         f"speed {d.speed_hz * 60:.1f} rpm ({d.speed.source}, +- {d.speed.uncertainty_hz * 60:.2g} rpm)",
         f"offset {interval(d.offset_m, 1e3, 'mm')}; angle {interval(d.angle_rad, 1e3, 'mrad')}"

@@ -354,7 +354,14 @@ def test_a_class_below_its_detection_limit_is_suspected_not_handed_over(paper_ri
         assert d.probabilities == pytest.approx({**d.fit.probabilities, "unknown": 0.0})
         assert d.confidence == pytest.approx(d.fit.probabilities[d.condition])
         assert d.probabilities["angular_misalignment"] > d.confidence
+        assert d.suspected == "angular_misalignment"
+        assert d.to_dict()["suspected"] == {"condition": "angular_misalignment",
+                                            "probability": d.probabilities["angular_misalignment"]}
     assert demoted >= 1
+    clear = diagnose(_record(paper_rig, _op(angle_rad=2e-3, unbalance=1e-3), seed=0), bases,
+                     machine=_referenced(record))
+    assert clear.condition == "angular_misalignment" and clear.suspected is None
+    assert clear.to_dict()["suspected"] is None
 
 
 def _tacholess(rig, op, seed, probes=True):
