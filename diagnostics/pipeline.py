@@ -34,6 +34,7 @@ from diagnostics.machine import MachineContext
 from diagnostics.orders import OrderSpectrum, order_analysis
 from diagnostics.records import Record
 from diagnostics.rules import RuleVerdict, model_free_verdict, unexplained_indicators
+from diagnostics.signatures import sensor_body
 from diagnostics.speed import ShaftAngle, shaft_angle
 
 __all__ = ["DIAGNOSIS_SCHEMA", "METHODS", "BasesProvider", "Diagnosis", "Interval", "diagnose"]
@@ -238,6 +239,7 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
     rules = model_free_verdict(spectra, evidence, config)
 
     fit: FitResult | None = None
+    modelled = spectra
     model_reason = "no rig model for this machine"
     if bases is not None:
         try:
@@ -245,9 +247,13 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         except DiagnosticsError as exc:
             model_reason = str(exc)
         else:
-            fit = fit_conditions(spectra, at_speed, phase_known=angle.phase_known, machine=machine,
-                                 phase_error_rad=angle.phase_error_rad, config=config)
-    adequate, model_reason = _adequacy(fit, spectra, machine, config, model_reason)
+            modelled = _on_the_rig(spectra, at_speed, warnings)
+            if modelled:
+                fit = fit_conditions(modelled, at_speed, phase_known=angle.phase_known, machine=machine,
+                                     phase_error_rad=angle.phase_error_rad, config=config)
+            else:
+                model_reason = "no channel of the record is at a station the rig model has"
+    adequate, model_reason = _adequacy(fit, modelled, machine, config, model_reason)
     if fit is not None:
         _fit_warnings(fit, config, warnings)
     if adequate and fit is not None:
@@ -281,6 +287,19 @@ def _diagnose(record: Record, bases: BasesProvider | None, machine: MachineConte
         warnings=tuple(warnings), library=library or {}, wall_s=time.perf_counter() - started,
         direction_modulo_rad=modulo, suspected=suspected,
     )
+
+
+def _on_the_rig(spectra: tuple[OrderSpectrum, ...], bases: Bases, warnings: list[str]
+                ) -> tuple[OrderSpectrum, ...]:
+    """The channels the rig model has a sensor body for; the others are left out of the fit with a warning
+    (a probe on a station the rig file does not describe says nothing the model can compare)."""
+    keys = list(bases.channels)
+    kept = tuple(s for s in spectra if s.station is not None and sensor_body(keys, s.station) is not None)
+    left = [f"{s.channel} (station {s.station})" for s in spectra if s not in kept]
+    if left:
+        warnings.append("left out of the model fit, at no station of the rig model: " + ", ".join(left)
+                        + "; the rules still read them")
+    return kept
 
 
 def _adequacy(fit: FitResult | None, spectra: tuple[OrderSpectrum, ...], machine: MachineContext,

@@ -450,3 +450,18 @@ def test_an_unbalance_beyond_the_prior_bound_does_not_sink_its_classes(paper_rig
     d = diagnose(_record(paper_rig, _op(offset_m=0.05e-3, unbalance=30e-3)), bases, coupling_stations=COUPLING)
     assert d.method == "model" and d.condition == "parallel_misalignment"
     assert d.offset_m.estimate == pytest.approx(0.05e-3, rel=0.1)
+
+
+def test_a_probe_at_a_station_the_rig_lacks_is_left_out_of_the_fit_not_a_refusal(paper_rig, bases):
+    """A record with one more probe pair at a station the rig file does not describe: the model tier fits
+    the others, says which channels it left out, and answers as without them."""
+    record = _record(paper_rig, _op(offset_m=0.2e-3, unbalance=1e-3))
+    extra = tuple(dataclasses.replace(c, name=f"{c.name}_far", station=99) for c in record.channels
+                  if c.kind.startswith("lateral"))[:2]
+    widened = dataclasses.replace(record, channels=record.channels + extra)
+    plain = diagnose(record, bases, machine=_referenced(record))
+    d = diagnose(widened, bases, machine=_referenced(record))
+    assert d.method == "model" and d.condition == plain.condition == "parallel_misalignment"
+    assert d.offset_m.estimate == pytest.approx(plain.offset_m.estimate, rel=1e-6)
+    assert any("left out of the model fit" in w and "(station 99)" in w for w in d.warnings)
+    assert not any("left out of the model fit" in w for w in plain.warnings)
