@@ -115,7 +115,7 @@ class MachineContext:
                 kwargs["clearances_m"] = {int(k): float(v) * 1e-6 for k, v in clearances.items()}
             if "points" in doc:
                 kwargs["points"] = PointSet.from_list(doc["points"], source=f"{source}: points")
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, ArithmeticError) as exc:  # int(inf) is an OverflowError
             raise RecordFormatError(f"{source}: {exc}") from None
         return cls(**kwargs)
 

@@ -31,6 +31,8 @@ def test_metadata_round_trips_in_its_own_units():
     ({"keyphasor_angle": 3}, "unknown field"),
     ({"gap_uncertainty_um": -1}, "must be a finite number > 0"),
     ([], "must be a table"),
+    ({"coupling_stations": [float("inf")]}, "machine metadata: cannot convert float infinity to integer"),
+    ({"bearing_clearances_um": {float("inf"): 100}}, "machine metadata: cannot convert float infinity"),
 ])
 def test_bad_metadata_is_one_clear_error(doc, message):
     with pytest.raises(RecordFormatError, match=message):
