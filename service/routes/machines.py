@@ -21,7 +21,7 @@ from pydantic import BaseModel, ValidationError
 from diagnostics.errors import LibraryFormatError, RecordFormatError
 from diagnostics.machine import MachineContext
 from service.deps import EngineDep, require_api_key
-from service.engine import Engine, diagnose_in_worker, split_plots
+from service.engine import Engine
 from service.exceptions import BodyTooLarge, Conflict, LibraryNotReady, NotFound
 from service.plots import machine_plot
 from service.routes.diagnoses import PlotFormat, plot_response
@@ -41,6 +41,7 @@ from service.schemas import (
     Page,
 )
 from service.storage import new_id
+from service.worker import diagnose_in_worker, split_plots
 from simulator.config import RigConfig, format_validation_error, parse_toml
 from simulator.errors import ModelError
 from simulator.examples import load_rig

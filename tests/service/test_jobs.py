@@ -227,13 +227,13 @@ def test_a_retry_reuses_the_records_parsed_out_of_its_upload(tmp_path):
 def test_an_arithmetic_failure_of_the_diagnostics_is_bad_input_not_a_500(monkeypatch):
     """A record the readers let through but the diagnostics trip over (schemathesis found one: a bare
     ValueError from the order analysis) is a RecordFormatError, answered 422."""
-    import service.engine
+    import service.worker
     from diagnostics.errors import RecordFormatError
 
     def trips(*args, **kw):
         raise ValueError("cannot convert float NaN to integer")
 
-    monkeypatch.setattr(service.engine, "diagnose", trips)
-    monkeypatch.setattr(service.engine, "_worker_bases", lambda path: None)
+    monkeypatch.setattr(service.worker, "diagnose", trips)
+    monkeypatch.setattr(service.worker, "_worker_bases", lambda path: None)
     with pytest.raises(RecordFormatError, match="could not be diagnosed .ValueError: cannot convert"):
-        service.engine.diagnose_record_in_worker("lib", reference_rig().to_toml_text(), {}, record())
+        service.worker.diagnose_record_in_worker("lib", reference_rig().to_toml_text(), {}, record())
