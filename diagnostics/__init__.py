@@ -10,15 +10,19 @@
 | mcap          | MCAP: schema-driven decoding, robust reading, writing (a package)      |
 | config        | `DiagnosticsConfig`: thresholds and tolerances, each with its reason   |
 | machine       | `MachineContext`: speed range, keyphasor angle, rotation, reference gaps |
+| points        | measurement points of a machine: names, tags, sensitivities, reference gaps |
 | speed         | shaft speed and angle: keyphasor, stated speed, multi-order spectral search |
+| shaft, keyphasor, tacholess | the shaft angle type; from a keyphasor; from the spectrum alone |
 | orders        | order analysis with per-order noise floors, mains pickup as a nuisance |
 | bases         | the linear basis model and its interpolation from a library            |
 | directions    | the misalignment's bases in any direction, from three stored ones      |
 | observations  | the observation vector and its errors (noise, floors, gaps)            |
 | fit           | condition fits with inferred model error, evidences, detection limits  |
+| occam         | Occam factors: the exact integral of a likelihood over a uniform prior box |
 | evidence      | rule-based evidence and ISO zones                                      |
 | rules         | the model-free tier, and what a fit leaves unexplained                  |
 | pipeline      | `diagnose(record, bases) -> Diagnosis`: the two tiers and the verdict   |
+| plots         | the engineer's plot data: orbits, centreline, waveform, history points  |
 """
 
 from __future__ import annotations

@@ -42,13 +42,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from scipy.special import chdtrc, log_ndtr
+from scipy.special import chdtrc
 
 from diagnostics.bases import BASIS_ANGLE_ONLY, BASIS_ANGLE_WITH_OFFSET, BASIS_OFFSET, Bases
 from diagnostics.config import DEFAULT_CONFIG, DiagnosticsConfig
 from diagnostics.library import CONDITIONS, MISALIGNED_CONDITIONS
 from diagnostics.machine import MachineContext
 from diagnostics.observations import Observations, build_observations
+from diagnostics.occam import log_box_factor, nuisance_log_factor
 from diagnostics.orders import OrderSpectrum
 
 __all__ = ["MODELS", "ConditionFit", "FitResult", "fit_conditions"]
@@ -325,28 +326,6 @@ def _solve_at(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angl
     return _Solution(theta=theta, nuisance=nuisance, prediction=prediction, chi=chi)
 
 
-def _log_box_factor(curvature: np.ndarray, estimate: np.ndarray, half_width: np.ndarray | float) -> float:
-    """Sum over independent directions of log (1 / 2h) int_{-h}^{h} exp(-g (t - c)^2 / 2) dt: the exact Occam
-    factor of a linear parameter (curvature g of the chi-square, unconstrained estimate c) under a uniform
-    prior on [-h, h], relative to the likelihood at c. Never above 0 (the posterior cannot be wider than the
-    prior) and 0 for a direction the data do not constrain (g = 0), where the Laplace form sqrt(2 pi / g) / 2h
-    would be unbounded."""
-    g = np.maximum(np.asarray(curvature, dtype=float), 0.0)
-    c = np.asarray(estimate, dtype=float)
-    h = np.broadcast_to(np.asarray(half_width, dtype=float), g.shape)
-    seen = g * h**2 > 1e-24
-    if not np.any(seen):
-        return 0.0
-    g, c, h = g[seen], c[seen], h[seen]
-    s = 1.0 / np.sqrt(g)
-    lo, hi = (-h - c) / s, (h - c) / s
-    flip = lo > 0  # both limits in the upper tail: use the mirrored (lower) tail, where log_ndtr is accurate
-    lo, hi = np.where(flip, -hi, lo), np.where(flip, -lo, hi)
-    log_hi, log_lo = log_ndtr(hi), log_ndtr(lo)
-    log_mass = log_hi + np.log(-np.expm1(np.minimum(log_lo - log_hi, -1e-300)))
-    return float(np.sum(0.5 * np.log(2 * math.pi) + np.log(s) - np.log(2 * h) + log_mass))
-
-
 @dataclass(frozen=True)
 class _Occam:
     """The evidence's parameter factors of one condition at its best angles (logs, relative to the likelihood
@@ -382,33 +361,15 @@ def _occam(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles:
     chi_drop = max(float(step @ gram @ step), 0.0)
     scale = 2 * bounds  # parameters in units of their prior's width: the prior is the unit box
     curvature, vectors = np.linalg.eigh(gram * np.outer(scale, scale))
-    params = _log_box_factor(curvature, vectors.T @ (unconstrained / scale), 0.5)
+    params = log_box_factor(curvature, vectors.T @ (unconstrained / scale), 0.5)
     schur = angular - cross.T @ np.linalg.pinv(gram) @ cross
     curvature_a, _ = np.linalg.eigh(schur * np.outer(ranges, ranges))
-    angles_factor = _log_box_factor(curvature_a, np.zeros_like(curvature_a), 0.5)
+    angles_factor = log_box_factor(curvature_a, np.zeros_like(curvature_a), 0.5)
     prior = np.zeros(info.shape[0])
     prior[m:] = 12.0 / ranges**2  # a uniform prior of width r has variance r^2 / 12
     cov = np.linalg.pinv(info + np.diag(prior))
     return _Occam(params=params, angles=angles_factor, chi_drop=chi_drop, cov=cov,
                   direction_sigma=math.sqrt(max(cov[m, m], 0.0)))
-
-
-def _nuisance_occam(weights: _Weights, nuisance: np.ndarray, config: DiagnosticsConfig) -> float:
-    """Occam factor of the unbalance: a uniform prior on a disc of radius `max_unbalance_kg_m` per disc, taken
-    as a square of the same area on each identifiable real direction, widened on a direction the record
-    determines well to cover its estimate where the record shows more. The bound on a nuisance is a
-    normalisation, not a belief that a larger unbalance cannot occur: a box that excluded a well-determined
-    estimate would charge the likelihood's far tail (a log evidence of 18000 for 30 g m against a 10 g m bound)
-    and sink every class with an unbalance."""
-    if not weights.nuisance_sv.size:
-        return 0.0
-    estimate, spread = nuisance / weights.nuisance_sv, 1.0 / weights.nuisance_sv
-    bound = 0.5 * math.sqrt(math.pi) * config.max_unbalance_kg_m
-    # widened to cover the estimate (and 3 sigma) on a direction the record determines well; a direction it
-    # barely sees (sigma at or above the bound) keeps the bound, where the box cancels what fitting noise gains
-    determined = np.clip(1.0 - spread / bound, 0.0, 1.0)
-    half_width = bound + determined * np.maximum(np.abs(estimate) + 3.0 * spread - bound, 0.0)
-    return _log_box_factor(weights.nuisance_sv**2, estimate, half_width)
 
 
 def _jacobian(obs: Observations, weights: _Weights, kinds: tuple[str, ...], angles: _Angles, theta: np.ndarray,
@@ -498,7 +459,7 @@ def _fit(obs: Observations, condition: str, config: DiagnosticsConfig, phase_kno
         occam = _occam(obs, weights, kinds, angles, sol.theta, bounds, phase_known)
         cov, direction_sigma = occam.cov, occam.direction_sigma
         log_z += 0.5 * occam.chi_drop + occam.params + occam.angles
-    log_z += _nuisance_occam(weights, sol.nuisance, config)
+    log_z += nuisance_log_factor(weights.nuisance_sv, sol.nuisance, config.max_unbalance_kg_m)
     r = weights.nuisance_sv.size
     turns = math.floor(angles.psi / math.pi)  # psi back into [0, pi): the response to psi + pi is the negative
     values = dict(zip(kinds, sol.theta * (-1.0) ** turns, strict=True))
