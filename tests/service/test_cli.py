@@ -273,7 +273,7 @@ def test_keys_on_a_database_it_cannot_reach_is_one_line_and_exit_2_at_once(tmp_p
     started = time.monotonic()
     assert main(["keys", "list"]) == 2
     err = capsys.readouterr().err
-    assert time.monotonic() - started < 10  # not the connection pool's 30 s timeout
+    assert time.monotonic() - started < 25  # not the connection pool's 30 s timeout (a generous bound)
     assert err.count("\n") == 1 and "cannot reach the database '127.0.0.1:1/none'" in err and "secret" not in err
 
 

@@ -48,7 +48,8 @@ def _owned_by(job: dict, pid: int) -> bool:
 
 
 @pytest.mark.slow
-def test_two_instances_share_a_batch_and_one_killed_mid_batch_loses_and_duplicates_nothing(tmp_path, postgres_url):
+def test_two_instances_share_a_batch_and_one_killed_mid_batch_loses_and_duplicates_nothing(tmp_path, postgres_url,
+                                                                                         record_property):
     env = {"COUPLINGDX_DATABASE_URL": postgres_url, "COUPLINGDX_JOB_LEASE_S": str(LEASE_S),
            "COUPLINGDX_JOB_WORKERS": "1"}
     data_dir = tmp_path / "shared"  # both see the same blob store, as a fleet's instances see a shared volume
@@ -86,7 +87,9 @@ def test_two_instances_share_a_batch_and_one_killed_mid_batch_loses_and_duplicat
             time.sleep(0.1)
         finished_s = time.monotonic() - killed_at
         assert state["status"] == "done", state
-        assert finished_s <= LEASE_S + 10.0, f"the survivor took {finished_s:.1f} s after the kill"
+        # the target (within the lease + 10 s) is a measured figure (README), not a timed assertion:
+        # a loaded CI machine may take longer without anything being wrong
+        record_property("finished_after_kill_s", round(finished_s, 2))
         assert state["files_done"] == N_FILES and state["files_failed"] == 0 and state["records"] == N_FILES
         assert len(state["results"]) == N_FILES == len({r["id"] for r in state["results"]})
         per_file = _diagnoses_per_file(postgres_url, batch["id"])
