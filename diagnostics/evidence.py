@@ -9,6 +9,10 @@ Each `EvidenceItem` is one observation from the order spectra and what it sugges
   unreferenced gap says nothing); a significant shift near the coupling suggests misalignment. This is a
   signature of the paper's model (the angle loads the coupling's angular damper and shifts the
   centreline), not an established field rule: a real centreline also moves with load, oil film and heat;
+- ``centreline_across_coupling``: where referenced probes stand either side of the coupling, the shift is
+  judged by the pair: an angle moves the journals either side in opposite directions, a reference gap in
+  error moves one probe, a load or thermal change moves both alike. Where such a pair exists it is the
+  indicator, and the single probes' shifts are reported only;
 - ``torsional_odd_orders``: odd torsional orders (1, 3, 5X) significant and at least twice the even ones.
   This too is the paper's model's signature (the square-wave gear-mesh torque of a parallel offset), not
   common practice; few machines have torsional sensors to check it against;
@@ -141,6 +145,9 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
     items: list[EvidenceItem] = []
     near = near_coupling(spectra, machine.coupling_stations)
     lateral = [s for s in spectra if s.kind.startswith("lateral")]
+    across = _centreline_across_coupling(lateral, machine, near, config)
+    paired = {kind for _, kind in across}
+    items += [e for e, _ in across]
     for s in lateral:
         a1, a2 = float(s.amplitude[1]), float(s.amplitude[2])
         ratio = a2 / a1 if a1 > 0 else None  # undefined without a 1X
@@ -152,12 +159,16 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
             f"2X {a2 * 1e6:.3g} um (noise {s.sigma[2] * 1e6:.2g} um), 1X {a1 * 1e6:.3g} um, {where}"))
         reference = machine.reference_gaps_m.get(s.channel)
         if reference is not None:
-            shift = float(s.coefficients[0].real) - reference
-            threshold = config.rule_significance * math.hypot(s.sigma[0], machine.reference_gap_uncertainty_m)
+            shift, sigma = _static_shift(s, reference, machine)
+            threshold = config.rule_significance * sigma
             shifted = is_near and abs(shift) > threshold
+            supports = "no_misalignment"
+            if shifted:  # a pair across the coupling tells an angle from a gap error: then it speaks, not this
+                supports = "neutral" if s.kind in paired else "misalignment"
             items.append(EvidenceItem(
-                "centreline_shift", s.channel, shift, threshold, "m", "misalignment" if shifted else "no_misalignment",
-                f"static shift {shift * 1e6:.3g} um against the reference gap, {where}"))
+                "centreline_shift", s.channel, shift, threshold, "m", supports,
+                f"static shift {shift * 1e6:.3g} um against the reference gap, {where}"
+                + (" (judged with the probe across the coupling)" if s.kind in paired else "")))
         dynamic = s.amplitude[1:] ** 2
         lines = np.array([significant(s, k, config) for k in range(1, len(s.orders))])
         energy = float(np.sum(dynamic[lines]))
@@ -181,6 +192,45 @@ def collect_evidence(spectra: Sequence[OrderSpectrum], speed_hz: float, machine:
                         pk_pk_m=worst.pk_pk if worst else None, zones=zones,
                         boundaries_m=limits)  # type: ignore[arg-type]
     return items, severity
+
+
+def _static_shift(s: OrderSpectrum, reference: float, machine: MachineContext) -> tuple[float, float]:
+    """The static reading less the probe's reference gap (m), and its standard error."""
+    return float(s.coefficients[0].real) - reference, math.hypot(float(s.sigma[0]), machine.reference_gap_uncertainty_m)
+
+
+def _centreline_across_coupling(lateral: Sequence[OrderSpectrum], machine: MachineContext, near: set[int],
+                                config: DiagnosticsConfig) -> list[tuple[EvidenceItem, str]]:
+    """The centreline shift of the nearest referenced probes either side of the coupling, per direction, split
+    into the part opposite across the coupling and the common part. An angle loads the coupling with equal and
+    opposite moments, so the journals either side move opposite ways (the paper's model; measured on its field
+    records: +80 / -97 um for 8 mrad); a reference gap in error, or a common move (load, thermal growth), is
+    one-sided or common. The indicator fires when the opposite part is significant and larger than the common
+    one. Returns (item, probe kind) pairs."""
+    if len(machine.coupling_stations) < 2:
+        return []
+    left, right = min(machine.coupling_stations), max(machine.coupling_stations)
+    found = []
+    for kind in ("lateral_x", "lateral_y"):
+        referenced = [s for s in lateral if s.kind == kind and s.station in near
+                      and s.channel in machine.reference_gaps_m]
+        a = [s for s in referenced if s.station <= left]  # type: ignore[operator]
+        b = [s for s in referenced if s.station >= right]  # type: ignore[operator]
+        if not a or not b:
+            continue
+        sa = max(a, key=lambda s: s.station)  # type: ignore[arg-type, return-value]
+        sb = min(b, key=lambda s: s.station)  # type: ignore[arg-type, return-value]
+        (shift_a, sigma_a), (shift_b, sigma_b) = (_static_shift(s, machine.reference_gaps_m[s.channel], machine)
+                                                  for s in (sa, sb))
+        opposite, common = 0.5 * (shift_a - shift_b), 0.5 * (shift_a + shift_b)
+        threshold = config.rule_significance * 0.5 * math.hypot(sigma_a, sigma_b)
+        fired = abs(opposite) > threshold and abs(opposite) > abs(common)
+        found.append((EvidenceItem(
+            "centreline_across_coupling", f"{sa.channel}/{sb.channel}", opposite, threshold, "m",
+            "misalignment" if fired else "no_misalignment",
+            f"static shifts {shift_a * 1e6:.3g} and {shift_b * 1e6:.3g} um either side of the coupling: "
+            f"{opposite * 1e6:.3g} um opposite, {common * 1e6:.3g} um common"), kind))
+    return found
 
 
 def _phase_across_coupling(spectra: Sequence[OrderSpectrum], coupling_stations: Sequence[int],

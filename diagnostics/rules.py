@@ -37,8 +37,9 @@ __all__ = ["RuleVerdict", "model_free_verdict", "unexplained_indicators"]
 
 PARALLEL_RULES = ("lateral_2x_1x", "torsional_odd_orders")
 """Indicators of an offset: the classic lateral 2X/1X, and the paper's model's torsional odd orders."""
-ANGULAR_RULES = ("centreline_shift",)
-"""Indicators of an angle: the paper's model's centreline shift (its angular damper loaded by the angle)."""
+ANGULAR_RULES = ("centreline_shift", "centreline_across_coupling")
+"""Indicators of an angle: the paper's model's centreline shift (its angular damper loaded by the angle), by
+the pair of probes either side of the coupling where there is one, else by a single probe."""
 
 
 @dataclass(frozen=True)

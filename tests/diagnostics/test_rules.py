@@ -123,3 +123,26 @@ def test_torsional_odd_and_even_orders_are_sized_once_for_the_evidence_and_the_u
     _, evidence = _verdict([s])
     item = next(e for e in evidence if e.rule == "torsional_odd_orders")
     assert item.observed == pytest.approx(t.odd) and item.threshold == pytest.approx(5 * t.noise)
+
+
+def _referenced_pair(shift_3, shift_6, *, uncertainty=2e-6):
+    spectra = [_spectrum("st3_y", "lateral_y", 3, {1: 3e-6}, static=shift_3),
+               _spectrum("st6_y", "lateral_y", 6, {1: 3e-6}, static=shift_6)]
+    machine = MachineContext(coupling_stations=(4, 5), reference_gaps_m={"st3_y": 0.0, "st6_y": 0.0},
+                             reference_gap_uncertainty_m=uncertainty)
+    return _verdict(spectra, machine)
+
+
+def test_a_centreline_shift_across_the_coupling_is_judged_by_the_pair():
+    """Opposite shifts either side of the coupling are an angle's; one probe's shift (its reference gap in
+    error) or a common move of both (load, heat) is not, though it exceeds a single probe's threshold."""
+    angle, evidence = _referenced_pair(12e-6, -12e-6)
+    pair = next(e for e in evidence if e.rule == "centreline_across_coupling")
+    assert angle.condition == "angular_misalignment" and "centreline_across_coupling" in angle.fired
+    assert pair.observed == pytest.approx(12e-6) and pair.supports == "misalignment"
+    one_sided, evidence = _referenced_pair(-0.9e-6, -12e-6)  # a field record's gap error, 6 sigma on st6 alone
+    single = next(e for e in evidence if e.rule == "centreline_shift" and e.channel == "st6_y")
+    assert abs(single.observed) > single.threshold and single.supports == "neutral"
+    assert one_sided.condition not in ("angular_misalignment", "combined_misalignment")
+    common, _ = _referenced_pair(15e-6, 16e-6)
+    assert common.condition not in ("angular_misalignment", "combined_misalignment")
