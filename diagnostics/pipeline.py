@@ -294,8 +294,9 @@ def _on_the_rig(spectra: tuple[OrderSpectrum, ...], bases: Bases, warnings: list
     """The channels the rig model has a sensor body for; the others are left out of the fit with a warning
     (a probe on a station the rig file does not describe says nothing the model can compare)."""
     keys = list(bases.channels)
-    kept = tuple(s for s in spectra if s.station is not None and sensor_body(keys, s.station) is not None)
-    left = [f"{s.channel} (station {s.station})" for s in spectra if s not in kept]
+    on_rig = [s.station is not None and sensor_body(keys, s.station) is not None for s in spectra]
+    kept = tuple(s for s, ok in zip(spectra, on_rig, strict=True) if ok)
+    left = [f"{s.channel} (station {s.station})" for s, ok in zip(spectra, on_rig, strict=True) if not ok]
     if left:
         warnings.append("left out of the model fit, at no station of the rig model: " + ", ".join(left)
                         + "; the rules still read them")
