@@ -11,7 +11,7 @@ the features by the rules a vibration analyst applies (ISO 13373-3 and common pr
   the reference gap near the coupling (the paper's model's signature of an angle); indicators of both
   kinds make it combined;
 - unbalance, when a steady 1X carries most of the significant line energy of the lateral probes;
-- healthy, when no line stands above the noise;
+- healthy, when no line stands above its noise and the floor the rules trust;
 - unknown otherwise: the record has significant content none of these rules covers.
 
 The confidence is stated, and lower than a model's: `model_free_confidence` for one indicator,
@@ -70,8 +70,12 @@ def model_free_verdict(spectra: Sequence[OrderSpectrum], evidence: Sequence[Evid
                            tuple(indicators))
     lines = _significant_lines(spectra, config)
     if not lines:
-        return RuleVerdict("healthy", config.model_free_confidence, "no line stands above the noise", ())
+        return RuleVerdict("healthy", config.model_free_confidence,
+                           f"no line stands {config.rule_significance:g} times above its noise and the floor the "
+                           f"rules trust ({config.floor_lateral_m * 1e6:g} um lateral, "
+                           f"{config.floor_torsional_rad * 1e6:g} urad torsional)", ())
     lateral = [s for s in spectra if s.kind.startswith("lateral")]
+    share = ""
     if lateral:
         total = sum(float(np.sum(s.amplitude[1:][[significant(s, k, config) for k in range(1, len(s.orders))]] ** 2))
                     for s in lateral)
@@ -79,10 +83,15 @@ def model_free_verdict(spectra: Sequence[OrderSpectrum], evidence: Sequence[Evid
         if total > 0 and first >= config.rule_1x_dominance * total:
             return RuleVerdict("unbalance", config.model_free_confidence,
                                f"a steady 1X carries {100 * first / total:.0f} % of the lateral line energy", ())
-    strongest = sorted(lines, key=lambda item: -item[2])[:3]
+        if total > 0 and first > 0:
+            share = (f"; the lateral 1X (an unbalance's) carries {100 * first / total:.0f} % of the lateral line "
+                     f"energy, less than {100 * config.rule_1x_dominance:.0f} %")
+    names = {s.channel for s in lateral}
+    unexplained = [line for line in lines if not (line[1] == 1 and line[0] in names)] or lines
+    strongest = sorted(unexplained, key=lambda item: -item[2])[:3]
     text = ", ".join(f"{k}X at {name}" for name, k, _ in strongest)
     return RuleVerdict("unknown", 1.0 - config.model_free_confidence,
-                       f"significant content no rule explains ({text})", ())
+                       f"significant content no rule explains ({text}){share}", ())
 
 
 def _significant_lines(spectra: Sequence[OrderSpectrum], config: DiagnosticsConfig) -> list[tuple[str, int, float]]:

@@ -286,10 +286,14 @@ def _choose(scored: list[_Candidate], n_channels: int, resolution_hz: float) -> 
 def _on_mains(angle: ShaftAngle, mains: float, resolution_hz: float) -> ShaftAngle:
     """A speed on a mains line, warned; a machine's 1X within a resolution (1 / duration) of pickup cannot be
     told from it, so its uncertainty is at least that."""
-    return replace(angle, uncertainty_hz=max(angle.uncertainty_hz, resolution_hz)).warned(_synchronous_warning(mains))
+    return replace(angle, uncertainty_hz=max(angle.uncertainty_hz, resolution_hz)).warned(
+        _synchronous_warning(mains, stated=angle.source == "known"))
 
 
-def _synchronous_warning(mains: float) -> str:
+def _synchronous_warning(mains: float, *, stated: bool) -> str:
+    if stated:  # the operator said so: the machine does run there, and its 1X shares the line with any pickup
+        return (f"the stated speed is the mains frequency ({mains:g} Hz): the 1X cannot be told from electrical "
+                "pickup on the same line, so its amplitude and phase may carry some")
     return (f"the shaft speed is the mains frequency ({mains:g} Hz): the machine runs synchronously, or what was "
             "taken for its 1X is electrical pickup; a keyphasor or a stated speed would tell")
 

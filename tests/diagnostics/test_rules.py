@@ -146,3 +146,15 @@ def test_a_centreline_shift_across_the_coupling_is_judged_by_the_pair():
     assert one_sided.condition not in ("angular_misalignment", "combined_misalignment")
     common, _ = _referenced_pair(15e-6, 16e-6)
     assert common.condition not in ("angular_misalignment", "combined_misalignment")
+
+
+def test_an_unknown_verdict_names_the_lines_no_rule_explains_not_the_unbalance_s_1x():
+    """1X on two probes (an unbalance's) and a 3X on one that takes more than a fifth of the line energy: the
+    reason names the 3X and the 1X's share, not the 1X lines the unbalance rule does explain."""
+    verdict, _ = _verdict([_spectrum("st1_x", "lateral_x", 1, {1: 3e-6}),
+                           _spectrum("st8_x", "lateral_x", 8, {1: 2e-6, 3: 2e-6})])
+    assert verdict.condition == "unknown"
+    assert "3X at st8_x" in verdict.reason and "1X at" not in verdict.reason
+    assert "carries 76 % of the lateral line energy, less than 80 %" in verdict.reason
+    quiet, _ = _verdict([_spectrum("st3_x", "lateral_x", 3, {1: 0.2e-6})])  # 20 x the noise, under 5 x the floor
+    assert quiet.condition == "healthy" and "the floor the rules trust (0.05 um lateral" in quiet.reason

@@ -137,6 +137,10 @@ def test_a_machine_on_the_mains_frequency_is_warned_and_uncertain_by_a_resolutio
     angle = shaft_angle(_record([x + 0.1 * rng.standard_normal(T.size)]), speed_range_hz=(40.0, 60.0))
     assert angle.mean_speed_hz(2.0) == pytest.approx(50.0, abs=0.01)
     assert angle.uncertainty_hz >= 0.5 and any("runs synchronously" in w for w in angle.warnings)
+    stated = shaft_angle(_record([x + 0.1 * rng.standard_normal(T.size)], speed_hz=50.0))
+    assert stated.source == "known" and not any("a keyphasor or a stated speed would tell" in w
+                                                for w in stated.warnings)
+    assert any("the stated speed is the mains frequency" in w for w in stated.warnings)
 
 
 def test_a_machine_within_a_resolution_of_pickup_states_an_uncertainty_that_covers_it(rng):
