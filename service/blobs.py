@@ -15,14 +15,15 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, BinaryIO, Protocol
+from typing import TYPE_CHECKING, Any, BinaryIO, Protocol
 
 from service.exceptions import BlobCorrupt, UploadTooLarge
 
 if TYPE_CHECKING:
     from service.settings import Settings
 
-__all__ = ["BlobCorrupt", "BlobStore", "BlobWriter", "Blobs", "UploadTooLarge", "file_sha256", "open_blob_store"]
+__all__ = ["BlobCorrupt", "BlobStore", "BlobWriter", "Blobs", "UploadTooLarge", "file_sha256", "open_blob_store",
+           "write_stream"]
 
 CHUNK = 1 << 20
 
@@ -72,6 +73,18 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def write_stream(writer: Any, stream: BinaryIO, chunk: int = CHUNK) -> tuple[str, int]:
+    """Copy ``stream`` into a blob writer in chunks and commit it: (sha256, size); the writer is aborted on any
+    error (a client gone, a size over the limit), so nothing half-written is stored."""
+    try:
+        while block := stream.read(chunk):
+            writer.write(block)
+    except BaseException:
+        writer.abort()
+        raise
+    return writer.commit()
+
+
 def _verified(sha256: str, data_sha256: str, where: str) -> None:
     if data_sha256 != sha256:
         raise BlobCorrupt(f"stored upload {sha256[:12]}... is corrupt: its content hashes to {data_sha256[:12]}... "
@@ -108,14 +121,7 @@ class BlobStore:
 
     def put_stream(self, stream: BinaryIO, *, limit: int, chunk: int = CHUNK) -> tuple[str, int]:
         """Copy a stream into the store in chunks; return (sha256, size). Raise `UploadTooLarge` past ``limit``."""
-        writer = self.writer(limit=limit)
-        try:
-            while block := stream.read(chunk):
-                writer.write(block)
-        except BaseException:
-            writer.abort()
-            raise
-        return writer.commit()
+        return write_stream(self.writer(limit=limit), stream, chunk)
 
     def put_bytes(self, data: bytes) -> str:
         return self.put_stream(io.BytesIO(data), limit=len(data) + 1)[0]

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from service.blobs import CHUNK, BlobStore, BlobWriter, _verified
+from service.blobs import CHUNK, BlobStore, BlobWriter, _verified, write_stream
 from service.exceptions import BlobCorrupt
 
 __all__ = ["S3BlobStore", "S3BlobWriter"]
@@ -66,14 +66,7 @@ class S3BlobStore:
         return S3BlobWriter(self, self.cache.writer(limit=limit))
 
     def put_stream(self, stream: BinaryIO, *, limit: int, chunk: int = CHUNK) -> tuple[str, int]:
-        writer = self.writer(limit=limit)
-        try:
-            while block := stream.read(chunk):
-                writer.write(block)
-        except BaseException:
-            writer.abort()
-            raise
-        return writer.commit()
+        return write_stream(self.writer(limit=limit), stream, chunk)
 
     def put_bytes(self, data: bytes) -> str:
         import io
