@@ -66,29 +66,28 @@ _METADATA = Field(None, description="machine metadata: speed_range_rpm, keyphaso
                        "probe_angle_deg": 45, "sensitivity_v_per_mm": 7.87, "reference_gap_v": -9.8}]}])
 
 
-class MachineCreate(BaseModel):
+class _MachineBody(BaseModel):
+    """The fields a machine is created or replaced with, beside its id."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = _NAME
+    rig: str | None = _RIG
+    rig_toml: str | None = _RIG_TOML
+    rig_config: dict[str, Any] | None = _RIG_CONFIG
+    metadata: dict[str, Any] | None = _METADATA
+
+
+class MachineCreate(_MachineBody):
     """A machine and its rig: exactly one of ``rig`` (a bundled rig), ``rig_toml`` (TOML) or ``rig_config``
     (JSON). Sent as ``application/toml``, the body is the rig and ``?id=&name=`` the rest."""
 
-    model_config = ConfigDict(extra="forbid")
     id: str = _ID
-    name: str | None = _NAME
-    rig: str | None = _RIG
-    rig_toml: str | None = _RIG_TOML
-    rig_config: dict[str, Any] | None = _RIG_CONFIG
-    metadata: dict[str, Any] | None = _METADATA
 
 
-class MachineUpdate(BaseModel):
+class MachineUpdate(_MachineBody):
     """A machine's new name and rig (PUT replaces both); ``id``, if given, must be the path's."""
 
-    model_config = ConfigDict(extra="forbid")
     id: str | None = Field(None, pattern=MACHINE_ID_PATTERN, description="optional; must match the path")
-    name: str | None = _NAME
-    rig: str | None = _RIG
-    rig_toml: str | None = _RIG_TOML
-    rig_config: dict[str, Any] | None = _RIG_CONFIG
-    metadata: dict[str, Any] | None = _METADATA
 
 
 class MachinePatch(BaseModel):

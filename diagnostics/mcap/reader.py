@@ -137,15 +137,19 @@ class _Reading:
             raise ValueError(f"channel {channel.topic!r}: probe_angle_deg={angle!r} is not finite")
         if rate:
             _check_rate(float(rate), f"channel {channel.topic!r}: metadata sample_rate_hz")
-        machine = meta.get("machine", machine)
-        self.per_machine[machine] += 1
-        if self.per_machine[machine] > self.max_channels:
-            raise RecordFormatError(f"machine {machine!r} has more channels than the limit of {self.max_channels} "
-                                    "(max_channels): refused")
+        machine = self._counted(meta.get("machine", machine))
         return ChannelBlocks(topic=channel.topic, machine=machine, station=station, kind=kind,
                              unit=meta.get("unit"), probe_angle_rad=math.radians(float(angle)) if angle else None,
                              rate_hz=float(rate) if rate else None,
                              decode=decoder_for(channel.topic, channel.message_encoding, schema))
+
+    def _counted(self, machine: str) -> str:
+        """Count one more channel of ``machine``; refuse the file past `max_channels` of one machine."""
+        self.per_machine[machine] += 1
+        if self.per_machine[machine] > self.max_channels:
+            raise RecordFormatError(f"machine {machine!r} has more channels than the limit of {self.max_channels} "
+                                    "(max_channels): refused")
+        return machine
 
     def point_channel(self, channel: McapChannel, schema: Schema | None, meta: Mapping[str, str]
                       ) -> ChannelBlocks | None:
@@ -166,11 +170,7 @@ class _Reading:
         rate = meta.get("sample_rate_hz")
         if rate:
             _check_rate(float(rate), f"channel {channel.topic!r}: metadata sample_rate_hz")
-        machine = meta.get("machine", machine)
-        self.per_machine[machine] += 1
-        if self.per_machine[machine] > self.max_channels:
-            raise RecordFormatError(f"machine {machine!r} has more channels than the limit of {self.max_channels} "
-                                    "(max_channels): refused")
+        machine = self._counted(meta.get("machine", machine))
         return ChannelBlocks(topic=channel.topic, machine=machine, station=point.station, kind=point.kind,
                              unit=None, probe_angle_rad=point.probe_angle_rad,
                              rate_hz=float(rate) if rate else None,
